@@ -1,0 +1,39 @@
+# The kit's two commands: `make reproduce` and `make test` (see README.md).
+PYTHON ?= python3
+VENV   ?= .venv
+BUDGET ?= quick
+SEED   ?= 0
+PY      = $(VENV)/bin/python
+STAMP   = $(VENV)/.installed
+
+.PHONY: reproduce test lab venv clean-results
+
+venv: $(STAMP)
+
+# (Re)install when the pinned dependencies change. torch is installed first and
+# by exact version so pip takes the CPU build on this disk, never a CUDA build.
+$(STAMP): pyproject.toml
+	@echo "== creating $(VENV) and installing the pinned dependencies"
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade "pip>=24" "setuptools>=68"
+	$(PY) -m pip install --quiet "torch==2.13.0"
+	$(PY) -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+reproduce: $(STAMP)
+	@echo "== executing notebooks at budget=$(BUDGET), seed=$(SEED)"
+	$(PY) -m thesis_lib reproduce --budget $(BUDGET) --seed $(SEED)
+
+# pytest exits 5 when it collects nothing; an empty suite proves nothing, so
+# that is reported by name and fails, and every other non-zero code fails as is.
+test: $(STAMP)
+	@echo "== running the test suite (includes every notebook at the quick budget)"
+	@$(PY) -m pytest $(PYTEST_ARGS); rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: the suite is empty or mis-configured" >&2; fi; \
+	exit $$rc
+
+lab: $(STAMP)
+	$(VENV)/bin/jupyter lab --notebook-dir=notebooks
+
+clean-results:
+	rm -rf results

@@ -1,0 +1,38 @@
+"""Command line: ``python -m thesis_lib reproduce --budget quick|thesis``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from thesis_lib.notebooks import BUDGETS, RESULTS_ROOT, NotebookFailed, discover, run_notebooks
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m thesis_lib")
+    sub = parser.add_subparsers(dest="command", required=True)
+    rep = sub.add_parser("reproduce", help="execute every notebook in order with papermill")
+    rep.add_argument("--budget", choices=BUDGETS, default="quick")
+    rep.add_argument("--seed", type=int, default=0)
+    rep.add_argument("--results", default=str(RESULTS_ROOT), help="results root folder")
+    rep.add_argument("--timeout", type=float, default=None, help="per-notebook limit in seconds")
+    rep.add_argument("--only", nargs="*", default=None,
+                     help="run only notebooks whose name starts with one of these prefixes")
+    rep.add_argument("--log-output", action=argparse.BooleanOptionalAction, default=None,
+                     help="stream cell output (default: on for the thesis budget)")
+    args = parser.parse_args(argv)
+
+    notebooks = discover()
+    if args.only:
+        notebooks = [n for n in notebooks if any(n.name.startswith(p) for p in args.only)]
+    log_output = args.budget == "thesis" if args.log_output is None else args.log_output
+    try:
+        run_notebooks(args.budget, args.seed, args.results, notebooks, args.timeout, log_output)
+    except NotebookFailed as exc:
+        print(f"\nFAILED: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,183 @@
+"""Execute the kit's notebooks in order with papermill.
+
+Both ``make reproduce`` and the test suite use :func:`run_notebooks`. Each
+notebook runs in its own papermill process (explicit ``python3`` kernel, cwd
+``notebooks/``, absolute output path) under a per-notebook wall-clock timeout,
+with the parameters ``budget``, ``seed`` and ``results_dir``. The executed copy
+goes to ``<results_root>/<budget>/``. A failing notebook stops the run with the
+failing cell's error; its partial output notebook is kept for inspection.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import re
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
+RESULTS_ROOT = REPO_ROOT / "results"
+BUDGETS = ("quick", "thesis")
+
+DEFAULT_TIMEOUT_S = {"quick": 20 * 60, "thesis": 12 * 60 * 60}
+"""Per-notebook wall-clock limit. Quick runs are meant for CI and take minutes."""
+
+_NUMBERED = re.compile(r"^(\d+)_.*\.ipynb$")
+
+
+class NotebookFailed(RuntimeError):
+    """A notebook raised in a cell or ran out of time."""
+
+    def __init__(self, notebook: Path, output: Path, detail: str) -> None:
+        super().__init__(f"{notebook.name} failed; partial output kept at {output}\n{detail}")
+        self.notebook, self.output, self.detail = notebook, output, detail
+
+
+@dataclass
+class NotebookRun:
+    notebook: str
+    output: str
+    seconds: float
+
+
+def discover(notebooks_dir: Path = NOTEBOOKS_DIR) -> list[Path]:
+    """Notebooks named ``NN_*.ipynb``, in numeric order."""
+    found = [p for p in Path(notebooks_dir).glob("*.ipynb") if _NUMBERED.match(p.name)]
+    return sorted(found, key=lambda p: (int(_NUMBERED.match(p.name).group(1)), p.name))
+
+
+def _failing_cell(output: Path) -> str:
+    """The error of the first failing cell in an executed notebook, as text."""
+    try:
+        nb = json.loads(output.read_text())
+    except (OSError, ValueError) as exc:
+        return f"(could not read the partial output notebook: {exc})"
+    for index, cell in enumerate(nb.get("cells", [])):
+        for out in cell.get("outputs", []):
+            if out.get("output_type") == "error":
+                trace = "\n".join(out.get("traceback", []))
+                trace = re.sub(r"\x1b\[[0-9;]*m", "", trace)  # strip ANSI colours
+                source = "".join(cell.get("source", ""))
+                return (
+                    f"cell {index} raised {out.get('ename')}: {out.get('evalue')}\n"
+                    f"--- cell source ---\n{source}\n--- traceback ---\n{trace}"
+                )
+    return "(no cell recorded an error; see papermill's output above)"
+
+
+def run_notebook(
+    notebook: Path,
+    budget: str,
+    seed: int,
+    results_dir: Path,
+    timeout_s: float,
+    log_output: bool = False,
+) -> NotebookRun:
+    """Execute one notebook; raises :class:`NotebookFailed` on error or timeout."""
+    results_dir = Path(results_dir).resolve()
+    results_dir.mkdir(parents=True, exist_ok=True)
+    output = results_dir / notebook.name
+    command = [
+        sys.executable, "-m", "papermill", str(notebook.resolve()), str(output),
+        "-k", "python3",
+        "--cwd", str(notebook.resolve().parent),
+        "--execution-timeout", str(int(timeout_s)),
+        "-p", "budget", budget,
+        "-p", "seed", str(seed),
+        "-p", "results_dir", str(results_dir),
+        "--no-progress-bar",
+    ]
+    if log_output:
+        command.append("--log-output")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO_ROOT),
+                                                                     os.environ.get("PYTHONPATH")])))
+    started = time.perf_counter()
+    # A new session gives papermill and its kernel one process group to kill on timeout.
+    # With log_output the cell outputs (progress bars included) stream to the terminal.
+    capture = None if log_output else subprocess.PIPE
+    proc = subprocess.Popen(command, env=env, start_new_session=True,
+                            stdout=capture, stderr=subprocess.STDOUT if capture else None, text=True)
+    try:
+        log, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise NotebookFailed(notebook, output, f"timed out after {timeout_s:.0f} s") from None
+    except BaseException:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    seconds = time.perf_counter() - started
+    if proc.returncode != 0:
+        detail = _failing_cell(output) if output.exists() else (log or "")[-4000:]
+        raise NotebookFailed(notebook, output, detail)
+    return NotebookRun(notebook.name, str(output), seconds)
+
+
+def run_notebooks(
+    budget: str = "quick",
+    seed: int = 0,
+    results_root: Path = RESULTS_ROOT,
+    notebooks: list[Path] | None = None,
+    timeout_s: float | None = None,
+    log_output: bool = False,
+) -> list[NotebookRun]:
+    """Execute every notebook (or the given ones) in order, printing a line each.
+
+    Writes ``run_metadata.json`` beside the outputs with the budget, seed,
+    machine and wall time per notebook; the report reads it.
+    """
+    if budget not in BUDGETS:
+        raise ValueError(f"budget must be one of {BUDGETS}, got {budget!r}")
+    notebooks = discover() if notebooks is None else [Path(n) for n in notebooks]
+    if not notebooks:
+        raise FileNotFoundError(f"no NN_*.ipynb notebooks found in {NOTEBOOKS_DIR}")
+    timeout_s = timeout_s or DEFAULT_TIMEOUT_S[budget]
+    results_dir = (Path(results_root) / budget).resolve()
+    runs: list[NotebookRun] = []
+    total = len(notebooks)
+    for index, notebook in enumerate(notebooks, start=1):
+        print(f"[{index}/{total}] {notebook.name} (budget={budget}, seed={seed}) ...", flush=True)
+        run = run_notebook(notebook, budget, seed, results_dir, timeout_s, log_output)
+        runs.append(run)
+        print(f"[{index}/{total}] {notebook.name} done in {run.seconds:.1f} s", flush=True)
+        _write_metadata(results_dir, budget, seed, runs)
+    print(f"Results for budget '{budget}' are in {results_dir}", flush=True)
+    return runs
+
+
+def _write_metadata(results_dir: Path, budget: str, seed: int, runs: list[NotebookRun]) -> None:
+    meta_path = results_dir / "run_metadata.json"
+    previous = {}
+    if meta_path.exists():
+        try:
+            previous = json.loads(meta_path.read_text()).get("notebooks", {})
+        except ValueError:
+            previous = {}
+    previous.update({r.notebook: {"seconds": round(r.seconds, 1), "output": r.output} for r in runs})
+    meta = {
+        "budget": budget,
+        "seed": seed,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "cpu_model": _cpu_model(),
+        "notebooks": previous,
+    }
+    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
