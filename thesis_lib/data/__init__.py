@@ -1,0 +1,25 @@
+"""Data the experiments read: the Section 7.2 training images and the Chapter 8
+experience tuples.
+
+Names are re-exported lazily from the submodules (``images``, ``experience``),
+so importing one kind of data never loads the other.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS: dict[str, str] = {
+    # name: submodule
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(list(globals()) + list(_EXPORTS))
