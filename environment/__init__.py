@@ -11,11 +11,11 @@ module loads only when ``gymnasium.make`` asks for it.
 from gymnasium.envs.registration import register, registry
 
 _ENVIRONMENTS = {
-    "PixelRace-v0": dict(
-        entry_point="environment.race.env:PixelRaceEnv",
-        vector_entry_point="environment.race.vector:PixelRaceVectorEnv",
-    ),
-    "RobotTrack-v0": dict(entry_point="environment.robot.env:RobotTrackEnv"),
+    "PixelRace-v0": {
+        "entry_point": "environment.race.env:PixelRaceEnv",
+        "vector_entry_point": "environment.race.vector:PixelRaceVectorEnv",
+    },
+    "RobotTrack-v0": {"entry_point": "environment.robot.env:RobotTrackEnv"},
 }
 
 for _env_id, _spec in _ENVIRONMENTS.items():

@@ -24,7 +24,9 @@ from typing import Any
 
 import numpy as np
 
-ALLOWED_DTYPES = frozenset({"|u1", "|i1", "<i2", "<u2", "<i4", "<u4", "<i8", "<u8", "<f4", "<f8", "|b1"})
+ALLOWED_DTYPES = frozenset(
+    {"|u1", "|i1", "<i2", "<u2", "<i4", "<u4", "<i8", "<u8", "<f4", "<f8", "|b1"}
+)
 MAX_HEADER_BYTES = 1 << 16
 
 
@@ -32,7 +34,9 @@ class WireError(ValueError):
     """A message that does not follow the wire format."""
 
 
-def encode(header: Mapping[str, Any], arrays: Mapping[str, np.ndarray] | None = None) -> list[bytes]:
+def encode(
+    header: Mapping[str, Any], arrays: Mapping[str, np.ndarray] | None = None
+) -> list[bytes]:
     """Build the multipart frames for ``header`` plus named arrays."""
     header = dict(header)
     if "arrays" in header:
@@ -44,7 +48,9 @@ def encode(header: Mapping[str, Any], arrays: Mapping[str, np.ndarray] | None = 
         dtype = array.dtype.newbyteorder("<") if array.dtype.byteorder == ">" else array.dtype
         array = array.astype(dtype, copy=False)
         if dtype.str not in ALLOWED_DTYPES:
-            raise WireError(f"array {name!r} has dtype {dtype.str}, not one of {sorted(ALLOWED_DTYPES)}")
+            raise WireError(
+                f"array {name!r} has dtype {dtype.str}, not one of {sorted(ALLOWED_DTYPES)}"
+            )
         specs.append({"name": name, "dtype": dtype.str, "shape": list(array.shape)})
         frames.append(array.tobytes())
     header["arrays"] = specs

@@ -41,7 +41,9 @@ TABLE_8_1 = [
 
 
 def rows(frame):
-    return [tuple(r) for r in frame[["Layer", "Input", "Output", "Parameters"]].itertuples(index=False)]
+    return [
+        tuple(r) for r in frame[["Layer", "Input", "Output", "Parameters"]].itertuples(index=False)
+    ]
 
 
 def test_parameter_counts_match_the_thesis():
@@ -68,8 +70,15 @@ def test_table_8_1_and_8_2_traced_from_the_model():
     assert rows(table) == TABLE_8_1
     assert list(table["Stride"][table.Layer.str.startswith("Conv")]) == ["(4, 4)", "(2, 2)"]
     summary = q_network_summary(net)
-    assert list(summary.Layer) == ["ConvNet", "Action Input", "Merge", "Dense 1", "Activation",
-                                   "Dropout", "Dense 2"]
+    assert list(summary.Layer) == [
+        "ConvNet",
+        "Action Input",
+        "Merge",
+        "Dense 1",
+        "Activation",
+        "Dropout",
+        "Dense 2",
+    ]
     assert list(summary.Output) == ["(1152)", "(4)", "(1156)", "(256)", "(256)", "(256)", "(1)"]
     assert [p for p in summary.Parameters if p != "-"] == [9264, 296192, 257]
 
@@ -112,7 +121,9 @@ def test_q_all_matches_per_action_forward_and_dropout_switch():
         net = QNetwork(wiring=wiring).eval()
         torch.testing.assert_close(net.q_all(states), net.q_all_recomputed(states))
     off = QNetwork(dropout=0.0).train()
-    assert torch.equal(off.q_all(states), off.q_all(states))  # no dropout: deterministic in train mode
+    assert torch.equal(
+        off.q_all(states), off.q_all(states)
+    )  # no dropout: deterministic in train mode
     on = QNetwork(dropout=0.25).train()
     assert not torch.equal(on.q_all(states), on.q_all(states))
     with pytest.raises(ValueError, match="wiring"):

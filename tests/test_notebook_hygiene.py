@@ -10,8 +10,9 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def tracked_notebooks() -> list[Path]:
-    listed = subprocess.run(["git", "ls-files", "*.ipynb"], cwd=REPO, capture_output=True,
-                            text=True, check=False).stdout.split()
+    listed = subprocess.run(
+        ["git", "ls-files", "*.ipynb"], cwd=REPO, capture_output=True, text=True, check=False
+    ).stdout.split()
     on_disk = sorted((REPO / "notebooks").glob("*.ipynb"))
     return sorted({REPO / p for p in listed} | set(on_disk))
 
@@ -29,7 +30,9 @@ def test_notebook_is_clean(path):
     cells = nb["cells"]
     dirty = [i for i, c in enumerate(cells) if c.get("outputs") or c.get("execution_count")]
     assert not dirty, f"{path.name}: cells {dirty} carry outputs; strip them before committing"
-    tagged = [i for i, c in enumerate(cells) if "parameters" in c.get("metadata", {}).get("tags", [])]
+    tagged = [
+        i for i, c in enumerate(cells) if "parameters" in c.get("metadata", {}).get("tags", [])
+    ]
     assert len(tagged) == 1, f"{path.name}: {len(tagged)} cells tagged 'parameters', need exactly 1"
     source = "".join(cells[tagged[0]]["source"])
     for name in ("budget", "seed", "results_dir"):

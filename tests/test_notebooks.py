@@ -21,8 +21,12 @@ def test_every_notebook_runs_at_the_quick_budget(quick_results):
     assert [r.notebook for r in runs] == [p.name for p in discover()]
     for run in runs:
         executed = json.loads((results_dir / run.notebook).read_text())
-        errors = [o for c in executed["cells"] for o in c.get("outputs", [])
-                  if o.get("output_type") == "error"]
+        errors = [
+            o
+            for c in executed["cells"]
+            for o in c.get("outputs", [])
+            if o.get("output_type") == "error"
+        ]
         assert not errors
     meta = json.loads((results_dir / "run_metadata.json").read_text())
     assert meta["budget"] == "quick" and set(meta["notebooks"]) == {r.notebook for r in runs}
@@ -34,7 +38,11 @@ def _text(value):
 
 def _notebook(path, *sources):
     nb = nbformat.v4.new_notebook()
-    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nb.metadata["kernelspec"] = {
+        "name": "python3",
+        "display_name": "Python 3",
+        "language": "python",
+    }
     nb.metadata["language_info"] = {"name": "python"}
     params = nbformat.v4.new_code_cell('budget = "quick"\nseed = 0\nresults_dir = "."')
     params.metadata["tags"] = ["parameters"]
@@ -44,15 +52,23 @@ def _notebook(path, *sources):
 
 
 def test_failing_cell_stops_the_run_with_its_error_and_keeps_partial_output(tmp_path):
-    nb = _notebook(tmp_path / "09_broken.ipynb", "print('before', budget, seed)",
-                   "raise ValueError('deliberate failure for the runner test')", "print('never')")
+    nb = _notebook(
+        tmp_path / "09_broken.ipynb",
+        "print('before', budget, seed)",
+        "raise ValueError('deliberate failure for the runner test')",
+        "print('never')",
+    )
     with pytest.raises(NotebookFailed) as failure:
         run_notebook(nb, "quick", 3, tmp_path / "out", timeout_s=120)
     message = str(failure.value)
     assert "ValueError" in message and "deliberate failure" in message
     partial = json.loads((tmp_path / "out" / "09_broken.ipynb").read_text())
-    printed = "".join(_text(o.get("text", "")) for c in partial["cells"]
-                      if "before" in _text(c.get("source", "")) for o in c.get("outputs", []))
+    printed = "".join(
+        _text(o.get("text", ""))
+        for c in partial["cells"]
+        if "before" in _text(c.get("source", ""))
+        for o in c.get("outputs", [])
+    )
     assert "before quick 3" in printed  # parameters were injected, earlier cells kept
 
 

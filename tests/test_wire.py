@@ -26,9 +26,21 @@ def test_object_arrays_are_refused_never_pickled():
         ([], "empty"),
         ([b"\x80not json"], "JSON"),
         ([b"[1, 2]"], "JSON object"),
-        ([json.dumps({"arrays": [{"name": "x", "dtype": "<f4", "shape": [2]}]}).encode()], "carries 0"),
-        ([json.dumps({"arrays": [{"name": "x", "dtype": "<f4", "shape": [2]}]}).encode(), b"123"], "3 bytes"),
-        ([json.dumps({"arrays": [{"name": "x", "dtype": "|O", "shape": [1]}]}).encode(), b"1"], "not allowed"),
+        (
+            [json.dumps({"arrays": [{"name": "x", "dtype": "<f4", "shape": [2]}]}).encode()],
+            "carries 0",
+        ),
+        (
+            [
+                json.dumps({"arrays": [{"name": "x", "dtype": "<f4", "shape": [2]}]}).encode(),
+                b"123",
+            ],
+            "3 bytes",
+        ),
+        (
+            [json.dumps({"arrays": [{"name": "x", "dtype": "|O", "shape": [1]}]}).encode(), b"1"],
+            "not allowed",
+        ),
     ],
 )
 def test_malformed_messages_are_clear_errors(frames, message):

@@ -72,6 +72,16 @@ def _failing_cell(output: Path) -> str:
     return "(no cell recorded an error; see papermill's output above)"
 
 
+def _remove_previous_artefacts(notebook_name: str, results_dir: Path) -> None:
+    """Delete this notebook's registry artefacts from an earlier run, so a report
+    never shows a stale table or figure as produced by this run."""
+    from thesis_lib.registry import items_for
+
+    for entry in items_for(notebook_name):
+        for name in (*entry.files, f"{entry.artefact}.json"):
+            (results_dir / name).unlink(missing_ok=True)
+
+
 def run_notebook(
     notebook: Path,
     budget: str,
@@ -84,26 +94,48 @@ def run_notebook(
     results_dir = Path(results_dir).resolve()
     results_dir.mkdir(parents=True, exist_ok=True)
     output = results_dir / notebook.name
+    _remove_previous_artefacts(notebook.name, results_dir)
     command = [
-        sys.executable, "-m", "papermill", str(notebook.resolve()), str(output),
-        "-k", "python3",
-        "--cwd", str(notebook.resolve().parent),
-        "--execution-timeout", str(int(timeout_s)),
-        "-p", "budget", budget,
-        "-p", "seed", str(seed),
-        "-p", "results_dir", str(results_dir),
+        sys.executable,
+        "-m",
+        "papermill",
+        str(notebook.resolve()),
+        str(output),
+        "-k",
+        "python3",
+        "--cwd",
+        str(notebook.resolve().parent),
+        "--execution-timeout",
+        str(int(timeout_s)),
+        "-p",
+        "budget",
+        budget,
+        "-p",
+        "seed",
+        str(seed),
+        "-p",
+        "results_dir",
+        str(results_dir),
         "--no-progress-bar",
     ]
     if log_output:
         command.append("--log-output")
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO_ROOT),
-                                                                     os.environ.get("PYTHONPATH")])))
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")])),
+    )
     started = time.perf_counter()
     # A new session gives papermill and its kernel one process group to kill on timeout.
     # With log_output the cell outputs (progress bars included) stream to the terminal.
     capture = None if log_output else subprocess.PIPE
-    proc = subprocess.Popen(command, env=env, start_new_session=True,
-                            stdout=capture, stderr=subprocess.STDOUT if capture else None, text=True)
+    proc = subprocess.Popen(
+        command,
+        env=env,
+        start_new_session=True,
+        stdout=capture,
+        stderr=subprocess.STDOUT if capture else None,
+        text=True,
+    )
     try:
         log, _ = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
@@ -127,11 +159,13 @@ def run_notebooks(
     notebooks: list[Path] | None = None,
     timeout_s: float | None = None,
     log_output: bool = False,
+    write_summary: bool = True,
 ) -> list[NotebookRun]:
     """Execute every notebook (or the given ones) in order, printing a line each.
 
     Writes ``run_metadata.json`` beside the outputs with the budget, seed,
-    machine and wall time per notebook; the report reads it.
+    machine and wall time per notebook, and at the end (also after a failure)
+    ``REPORT.md`` and ``REPORT.html`` (see :mod:`thesis_lib.report`).
     """
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {BUDGETS}, got {budget!r}")
@@ -142,14 +176,35 @@ def run_notebooks(
     results_dir = (Path(results_root) / budget).resolve()
     runs: list[NotebookRun] = []
     total = len(notebooks)
-    for index, notebook in enumerate(notebooks, start=1):
-        print(f"[{index}/{total}] {notebook.name} (budget={budget}, seed={seed}) ...", flush=True)
-        run = run_notebook(notebook, budget, seed, results_dir, timeout_s, log_output)
-        runs.append(run)
-        print(f"[{index}/{total}] {notebook.name} done in {run.seconds:.1f} s", flush=True)
-        _write_metadata(results_dir, budget, seed, runs)
+    try:
+        for index, notebook in enumerate(notebooks, start=1):
+            print(
+                f"[{index}/{total}] {notebook.name} (budget={budget}, seed={seed}) ...", flush=True
+            )
+            run = run_notebook(notebook, budget, seed, results_dir, timeout_s, log_output)
+            runs.append(run)
+            print(f"[{index}/{total}] {notebook.name} done in {run.seconds:.1f} s", flush=True)
+            _write_metadata(results_dir, budget, seed, runs)
+    finally:
+        # Also after a failure: the report then lists what the run did not produce.
+        if write_summary:
+            _report(results_dir)
     print(f"Results for budget '{budget}' are in {results_dir}", flush=True)
     return runs
+
+
+def _report(results_dir: Path) -> None:
+    from thesis_lib.report import write_report
+
+    md_path, html_path, items = write_report(results_dir)
+    missing = [i.item.key for i in items if not i.produced]
+    print(
+        f"Report: {md_path} and {html_path.name} "
+        f"({len(items) - len(missing)}/{len(items)} thesis items produced)",
+        flush=True,
+    )
+    if missing:
+        print("Missing from this run: " + ", ".join(missing), flush=True)
 
 
 def _write_metadata(results_dir: Path, budget: str, seed: int, runs: list[NotebookRun]) -> None:
@@ -160,7 +215,9 @@ def _write_metadata(results_dir: Path, budget: str, seed: int, runs: list[Notebo
             previous = json.loads(meta_path.read_text()).get("notebooks", {})
         except ValueError:
             previous = {}
-    previous.update({r.notebook: {"seconds": round(r.seconds, 1), "output": r.output} for r in runs})
+    previous.update(
+        {r.notebook: {"seconds": round(r.seconds, 1), "output": r.output} for r in runs}
+    )
     meta = {
         "budget": budget,
         "seed": seed,

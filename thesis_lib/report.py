@@ -1,0 +1,208 @@
+"""The reproduction report: every thesis table and figure, regenerated and compared.
+
+:func:`write_report` reads ``results/<budget>/`` after the notebooks ran and
+writes ``REPORT.md`` and a self-contained ``REPORT.html`` (figures embedded as
+base64). Every item of :mod:`thesis_lib.registry` is listed: with its
+artefact, the thesis's numbers beside it and the notebook's verdict when it was
+produced, and as **missing** (in red) when the run did not produce it.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import importlib.metadata
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from thesis_lib.registry import REGISTRY, Item
+from thesis_lib.tables import to_markdown
+
+PACKAGES = (
+    "torch",
+    "deap",
+    "numpy",
+    "pandas",
+    "matplotlib",
+    "pyzmq",
+    "papermill",
+    "jupyterlab",
+    "ipykernel",
+    "gymnasium",
+    "tqdm",
+    "pillow",
+)
+
+STATUS_LABEL = {
+    "reproduced": "reproduced",
+    "differs": "differs",
+    "regenerated": "regenerated (no thesis number to compare)",
+    "missing": "MISSING: the run did not produce this item",
+}
+STATUS_COLOUR = {
+    "reproduced": "#1a7f37",
+    "differs": "#9a6700",
+    "regenerated": "#0550ae",
+    "missing": "#cf222e",
+}
+
+
+@dataclass
+class ItemResult:
+    item: Item
+    status: str
+    verdict: str
+    files: list[Path]
+
+    @property
+    def produced(self) -> bool:
+        return self.status != "missing"
+
+
+def collect(results_dir: Path) -> list[ItemResult]:
+    """The state of every registry item in ``results_dir``."""
+    results = []
+    for entry in REGISTRY.values():
+        files = [results_dir / name for name in entry.files]
+        sidecar = results_dir / f"{entry.artefact}.json"
+        if all(f.exists() for f in files) and sidecar.exists():
+            meta = json.loads(sidecar.read_text())
+            results.append(ItemResult(entry, meta["status"], meta["verdict"], files))
+        else:
+            absent = [f.name for f in files + [sidecar] if not f.exists()]
+            results.append(ItemResult(entry, "missing", f"not found: {', '.join(absent)}", files))
+    return results
+
+
+def _metadata(results_dir: Path) -> dict[str, Any]:
+    path = results_dir / "run_metadata.json"
+    meta = json.loads(path.read_text()) if path.exists() else {}
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    meta["versions"] = versions
+    return meta
+
+
+def _thesis_values(entry: Item) -> str:
+    if not entry.thesis_values:
+        return ""
+    return json.dumps(entry.thesis_values, default=str)
+
+
+def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
+    produced = sum(r.produced for r in results)
+    lines = [
+        f"# Reproduction report (budget: {meta.get('budget', '?')}, seed: {meta.get('seed', '?')})",
+        "",
+        f"{produced} of {len(results)} thesis tables and figures were produced by this run.",
+        "",
+        "| item | notebook | status | verdict |",
+        "|---|---|---|---|",
+    ]
+    for r in results:
+        status = STATUS_LABEL[r.status]
+        if r.status == "missing":
+            status = f'<span style="color:red">**{status}**</span>'
+        lines.append(f"| {r.item.key} | `{r.item.notebook}` | {status} | {r.verdict} |")
+    lines += ["", "## Run", ""]
+    lines += [
+        f"- budget: {meta.get('budget')}",
+        f"- seed: {meta.get('seed')}",
+        f"- machine: {meta.get('cpu_count')} cores, {meta.get('cpu_model')}, "
+        f"{meta.get('platform')}, Python {meta.get('python')}",
+        "- packages: " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items()),
+    ]
+    for name, run in meta.get("notebooks", {}).items():
+        lines.append(f"- `{name}`: {run['seconds']:.1f} s wall time")
+    for r in results:
+        lines += ["", f"## {r.item.key}. {r.item.caption}", ""]
+        lines.append(f"*{STATUS_LABEL[r.status]}* — {r.verdict}")
+        if r.item.thesis_values:
+            lines += ["", f"Thesis values: `{_thesis_values(r.item)}`"]
+        lines.append("")
+        if r.status == "missing":
+            lines.append(f'<span style="color:red">**Missing.** Run `{r.item.notebook}`.</span>')
+        elif r.item.kind == "table":
+            lines.append(to_markdown(pd.read_csv(r.files[0])))
+        else:
+            lines.append(f"![{r.item.key}]({r.files[0].name})")
+    return "\n".join(lines) + "\n"
+
+
+def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
+    esc = html.escape
+    produced = sum(r.produced for r in results)
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+        f"<title>Reproduction report ({esc(str(meta.get('budget')))})</title><style>",
+        "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#1f2328}",
+        (
+            "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #d0d7de;"
+            "padding:3px 8px;font-size:0.9em}th{background:#f6f8fa}img{max-width:100%;"
+            "border:1px solid #d0d7de}.missing{color:#cf222e;font-weight:bold}"
+            "code{font-size:0.85em}"
+        ),
+        "</style></head><body>",
+        (
+            f"<h1>Reproduction report</h1><p>Budget <b>{esc(str(meta.get('budget')))}</b>, seed "
+            f"<b>{esc(str(meta.get('seed')))}</b>. {produced} of {len(results)} thesis tables and "
+            "figures were produced by this run.</p>"
+        ),
+        "<table><tr><th>item</th><th>notebook</th><th>status</th><th>verdict</th></tr>",
+    ]
+    for r in results:
+        colour = STATUS_COLOUR[r.status]
+        parts.append(
+            f"<tr><td><a href='#{r.item.artefact}'>{esc(r.item.key)}</a></td>"
+            f"<td><code>{esc(r.item.notebook)}</code></td>"
+            f"<td style='color:{colour};font-weight:bold'>{esc(STATUS_LABEL[r.status])}</td>"
+            f"<td>{esc(r.verdict)}</td></tr>"
+        )
+    parts.append("</table><h2>Run</h2><ul>")
+    parts.append(
+        f"<li>machine: {esc(str(meta.get('cpu_count')))} cores, "
+        f"{esc(str(meta.get('cpu_model')))}, {esc(str(meta.get('platform')))}, "
+        f"Python {esc(str(meta.get('python')))}</li>"
+    )
+    parts.append(
+        "<li>packages: " + esc(", ".join(f"{k} {v}" for k, v in meta["versions"].items())) + "</li>"
+    )
+    for name, run in meta.get("notebooks", {}).items():
+        parts.append(f"<li><code>{esc(name)}</code>: {run['seconds']:.1f} s wall time</li>")
+    parts.append("</ul>")
+    for r in results:
+        parts.append(f"<h2 id='{r.item.artefact}'>{esc(r.item.key)}. {esc(r.item.caption)}</h2>")
+        parts.append(
+            f"<p style='color:{STATUS_COLOUR[r.status]}'><b>{esc(STATUS_LABEL[r.status])}"
+            f"</b> — {esc(r.verdict)}</p>"
+        )
+        if r.item.thesis_values:
+            parts.append(f"<p>Thesis values: <code>{esc(_thesis_values(r.item))}</code></p>")
+        if r.status == "missing":
+            parts.append(f"<p class='missing'>Missing. Run {esc(r.item.notebook)}.</p>")
+        elif r.item.kind == "table":
+            parts.append(pd.read_csv(r.files[0]).to_html(index=False, na_rep="", border=0))
+        else:
+            data = base64.b64encode(r.files[0].read_bytes()).decode()
+            parts.append(f"<img alt='{esc(r.item.key)}' src='data:image/png;base64,{data}'>")
+    parts.append("</body></html>")
+    return "\n".join(parts) + "\n"
+
+
+def write_report(results_dir: str | Path) -> tuple[Path, Path, list[ItemResult]]:
+    """Write ``REPORT.md`` and ``REPORT.html`` in ``results_dir``; returns both paths and the items."""
+    results_dir = Path(results_dir).resolve()
+    results = collect(results_dir)
+    meta = _metadata(results_dir)
+    md_path, html_path = results_dir / "REPORT.md", results_dir / "REPORT.html"
+    md_path.write_text(_markdown(results, meta))
+    html_path.write_text(_html(results, meta))
+    return md_path, html_path, results
