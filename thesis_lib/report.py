@@ -116,8 +116,10 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
     lines += [
         f"- budget: {meta.get('budget')}",
         f"- seed: {meta.get('seed')}",
-        f"- machine: {meta.get('cpu_count')} cores, {meta.get('cpu_model')}, "
-        f"{meta.get('platform')}, Python {meta.get('python')}",
+        (
+            f"- machine: {meta.get('cpu_count')} cores, {meta.get('cpu_model')}, "
+            f"{meta.get('platform')}, Python {meta.get('python')}"
+        ),
         "- packages: " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items()),
     ]
     for name, run in meta.get("notebooks", {}).items():
