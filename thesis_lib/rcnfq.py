@@ -197,19 +197,32 @@ TABLE_4_2_SYMBOLS: dict[str, tuple[str, str]] = {
 """Table 4.2: field name -> (thesis symbol, thesis description), in thesis order."""
 
 PRESETS: dict[str, dict[str, Any]] = {
-    "batch1": dict(iterations=1000, full_batch=True, learning_rate=1e-3, target_update_every=200),
-    "comparison": dict(iterations=1000, target_update_every=200),
-    "batch2": dict(iterations=1650, full_batch=True, learning_rate=2.5e-5, target_update_every=400),
-    "batch3": dict(
-        iterations=1650, full_batch=False, learning_rate=2.5e-5, target_update_every=400
-    ),
-    "no_dropout": dict(
-        iterations=1000,
-        dropout=0.0,
-        full_batch=False,
-        learning_rate=2.5e-4,
-        target_update_every=200,
-    ),
+    "batch1": {
+        "iterations": 1000,
+        "full_batch": True,
+        "learning_rate": 1e-3,
+        "target_update_every": 200,
+    },
+    "comparison": {"iterations": 1000, "target_update_every": 200},
+    "batch2": {
+        "iterations": 1650,
+        "full_batch": True,
+        "learning_rate": 2.5e-5,
+        "target_update_every": 400,
+    },
+    "batch3": {
+        "iterations": 1650,
+        "full_batch": False,
+        "learning_rate": 2.5e-5,
+        "target_update_every": 400,
+    },
+    "no_dropout": {
+        "iterations": 1000,
+        "dropout": 0.0,
+        "full_batch": False,
+        "learning_rate": 2.5e-4,
+        "target_update_every": 200,
+    },
 }
 """Chapter 8's settings.
 
@@ -242,7 +255,7 @@ class KerasRMSprop(torch.optim.Optimizer):
     """
 
     def __init__(self, params: Any, lr: float, rho: float = 0.9, eps: float = 1e-6) -> None:
-        super().__init__(params, dict(lr=lr, rho=rho, eps=eps))
+        super().__init__(params, {"lr": lr, "rho": rho, "eps": eps})
 
     @torch.no_grad()
     def step(self, closure: Any = None) -> None:  # type: ignore[override]
@@ -743,12 +756,12 @@ def q_prediction_summary(
 
 
 __all__ = [
+    "PRESETS",
+    "TABLE_4_2_SYMBOLS",
     "FitHistory",
     "FittedQ",
     "KerasRMSprop",
-    "PRESETS",
     "RCNFQHyperparameters",
-    "TABLE_4_2_SYMBOLS",
     "make_optimizer",
     "pattern_set",
     "preset",

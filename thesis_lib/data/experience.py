@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import itertools
 import json
 import logging
 import os
@@ -67,10 +68,11 @@ import shutil
 import tempfile
 import warnings
 import zipfile
-from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from collections.abc import Iterable
+from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Iterable, Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -444,9 +446,8 @@ def write_experience(
     place at the end, so a crash never leaves a half-written dataset.
     """
     directory = Path(directory)
-    if directory.exists():
-        if not overwrite:
-            raise FileExistsError(f"{directory} already exists; pass overwrite=True to replace it")
+    if directory.exists() and not overwrite:
+        raise FileExistsError(f"{directory} already exists; pass overwrite=True to replace it")
     if not experience.episodes:
         raise ExperienceFormatError("refusing to write an empty experience set")
     directory.parent.mkdir(parents=True, exist_ok=True)
@@ -485,7 +486,7 @@ def write_experience(
             "format_version": FORMAT_VERSION,
             "generator": generator,
             "seed": seed,
-            "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
             "versions": _versions(),
             "pixel_scaling": KIT_PIXEL_SCALING,
             "loaded_from_scaling": experience.pixel_scaling,
@@ -870,7 +871,7 @@ def _episode_lengths(
         return [episode_length] * (n // episode_length)
     breaks = np.flatnonzero(np.any(sp[:-1] != s[1:], axis=(1, 2))) + 1
     bounds = [0, *breaks.tolist(), n]
-    lengths = [b - a for a, b in zip(bounds[:-1], bounds[1:])]
+    lengths = [b - a for a, b in itertools.pairwise(bounds)]
     log.info(
         "%s: no episode lengths given; found %d episode(s) from s'/s continuity",
         source.path,
