@@ -1,0 +1,244 @@
+"""RC-NFQ (Algorithm 3): targets, training behaviour, exact resume, action selection."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from thesis_lib.data.experience import Episode, ExperienceSet, Transitions
+from thesis_lib.networks import QNetwork, preprocess_frames
+from thesis_lib.rcnfq import (
+    FittedQ,
+    KerasRMSprop,
+    RCNFQHyperparameters,
+    pattern_set,
+    preset,
+    q_prediction_summary,
+    reward_summary,
+    select_action,
+)
+
+
+def random_transitions(n: int, seed: int = 0) -> Transitions:
+    rng = np.random.default_rng(seed)
+    episode = Episode(
+        rng.integers(0, 256, (n + 1, 64, 64), dtype=np.uint8),
+        rng.integers(0, 4, n),
+        rng.normal(size=n),
+    )
+    return ExperienceSet([episode]).transitions()
+
+
+def hp(**kwargs) -> RCNFQHyperparameters:
+    base = {"device": "cpu", "chunk_size": 64, "seed": 0}
+    return RCNFQHyperparameters(**{**base, **kwargs})
+
+
+def test_pattern_set_equals_direct_per_sample_targets():
+    torch.manual_seed(1)
+    target = QNetwork(dropout=0.25)
+    data = random_transitions(12, seed=3)
+    frames = torch.as_tensor(data.frames)
+    rewards = torch.as_tensor(data.rewards)
+    nxt = torch.as_tensor(data.next_index)
+    y = pattern_set(target, frames, rewards, nxt, gamma=0.99, chunk_size=5)
+    target.eval()
+    with torch.no_grad():
+        for i in range(len(data)):
+            s_next = preprocess_frames(frames[nxt[i]].unsqueeze(0))
+            per_action = [float(target(s_next, torch.tensor([a]))) for a in range(4)]
+            assert y[i].item() == pytest.approx(data.rewards[i] + 0.99 * max(per_action), abs=1e-5)
+    assert target.training is False  # pattern_set restores the mode it found
+
+
+def test_full_batch_is_one_step_whatever_the_chunk_size():
+    data = random_transitions(40)
+    states = []
+    for chunk in (7, 1000):
+        agent = FittedQ(hp(iterations=1, chunk_size=chunk, dropout=0.0))
+        agent.fit(data, progress=False, restore_best=False)
+        states.append(agent.q.state_dict())
+    for name in states[0]:
+        torch.testing.assert_close(states[0][name], states[1][name], rtol=1e-4, atol=1e-6)
+
+
+def test_keras_rmsprop_puts_epsilon_inside_the_square_root():
+    p = torch.nn.Parameter(torch.tensor([1.0]))
+    opt = KerasRMSprop([p], lr=0.1, rho=0.9, eps=1e-6)
+    p.grad = torch.tensor([2.0])
+    opt.step()
+    a = 0.1 * 4.0
+    assert p.item() == pytest.approx(1.0 - 0.1 * 2.0 / np.sqrt(a + 1e-6), rel=1e-6)
+
+
+def overfit_losses(dropout: float) -> np.ndarray:
+    data = random_transitions(22, seed=5)  # 20 training tuples, gamma 0: fixed targets y = r
+    settings = hp(iterations=80, target_update_every=1000, gamma=0.0, dropout=dropout)
+    agent = FittedQ(replace(settings, learning_rate=1e-4))
+    return np.array(agent.fit(data, progress=False).train_loss)
+
+
+def test_dropout_off_overfits_while_dropout_on_does_not():
+    off = overfit_losses(0.0)
+    on = overfit_losses(0.25)
+    assert off[0] > 0.5
+    assert off[-10:].mean() < 0.005  # memorised: training loss -> ~0 (Figure 8.7)
+    assert on[-10:].mean() > 10 * off[-10:].mean()  # same budget: dropout keeps it up
+
+
+def learnable_problem(n: int = 200, seed: int = 0) -> Transitions:
+    """Bright images earn +1, dark ones -1; s' = s, so every target is a function of s."""
+    rng = np.random.default_rng(seed)
+    bright = rng.random(n) < 0.5
+    level = np.where(bright, 190, 60)[:, None, None]
+    frames = np.clip(level + rng.normal(0, 20, (n, 64, 64)), 0, 255).astype(np.uint8)
+    rewards = np.where(bright, 1.0, -1.0)
+    return Transitions.from_arrays(frames, rng.integers(0, 4, n), rewards, frames)
+
+
+def test_validation_loss_falls_in_the_first_target_period_and_best_is_kept():
+    data = learnable_problem()
+    agent = FittedQ(hp(iterations=25, target_update_every=25, learning_rate=1e-3))
+    history = agent.fit(data, progress=False)
+    assert history.target_updates == [0]
+    assert history.n_validation == 20 and history.n_train == 180  # the last 10%
+    assert min(history.validation_loss[-5:]) < 0.5 * history.validation_loss[0]
+    assert history.best_validation_loss == min(history.validation_loss)
+    assert np.isfinite(agent.q_values(data.frames[:3])).all()
+
+
+def test_restored_best_parameters_reproduce_the_best_validation_loss():
+    data = learnable_problem(100, seed=2)
+    agent = FittedQ(hp(iterations=8, target_update_every=4, learning_rate=1e-3))
+    history = agent.fit(data, progress=False)
+    # rebuild the targets of the best iteration's period and score the restored Q on them
+    period_start = max(k for k in history.target_updates if k <= history.best_iteration)
+    replay = FittedQ(hp(iterations=period_start, target_update_every=4, learning_rate=1e-3))
+    if period_start:
+        replay.fit(data, progress=False, restore_best=False)
+    target = replay.q
+    frames = torch.as_tensor(data.frames)
+    y = pattern_set(
+        target, frames, torch.as_tensor(data.rewards), torch.as_tensor(data.next_index), 0.99
+    )
+    val = torch.arange(90, 100)
+    agent.q.eval()
+    with torch.no_grad():
+        pred = agent.q(preprocess_frames(frames[val]), torch.as_tensor(data.actions)[val])
+    assert float((pred - y[val]).pow(2).mean()) == pytest.approx(
+        history.best_validation_loss, rel=1e-4
+    )
+
+
+@pytest.mark.parametrize("full_batch", [False, True])
+def test_resume_is_exact(tmp_path, full_batch):
+    data = random_transitions(60, seed=7)
+    settings = hp(iterations=6, target_update_every=2, full_batch=full_batch, samples=16)
+    whole = FittedQ(settings)
+    expected = whole.fit(data, progress=False)
+
+    first = FittedQ(settings)
+    partial = first.fit(data, progress=False, checkpoint_dir=tmp_path, stop_after=3)
+    assert partial.iterations_done == 3
+    torch.rand(100)  # disturb the global RNG: the checkpoint must restore it
+    resumed_agent = FittedQ(settings)
+    resumed = resumed_agent.fit(data, progress=False, checkpoint_dir=tmp_path)
+
+    assert resumed.train_loss == expected.train_loss
+    assert resumed.validation_loss == expected.validation_loss
+    assert resumed.target_updates == expected.target_updates == [0, 2, 4]
+    assert resumed.best_iteration == expected.best_iteration
+    for name, value in whole.q.state_dict().items():
+        assert torch.equal(value, resumed_agent.q.state_dict()[name]), name
+
+
+def test_checkpoint_of_another_fit_is_refused(tmp_path):
+    data = random_transitions(30)
+    FittedQ(hp(iterations=2, target_update_every=1)).fit(
+        data, progress=False, checkpoint_dir=tmp_path, stop_after=1
+    )
+    with pytest.raises(ValueError, match="different fit"):
+        FittedQ(hp(iterations=2, target_update_every=1, learning_rate=5e-4)).fit(
+            data, progress=False, checkpoint_dir=tmp_path
+        )
+
+
+def test_same_seed_same_history():
+    data = random_transitions(30)
+    runs = [
+        FittedQ(hp(iterations=3, full_batch=False, samples=8)).fit(data, progress=False)
+        for _ in range(2)
+    ]
+    assert runs[0].train_loss == runs[1].train_loss
+
+
+def test_epsilon_greedy_statistics_and_q_predicted():
+    rng = np.random.default_rng(0)
+    q = np.array([0.0, 1.0, 0.5, 0.2])
+    picks = [select_action(q, 0.3, rng) for _ in range(20000)]
+    actions = np.array([a for a, _ in picks])
+    predicted = np.array([p for _, p in picks])
+    random = np.isnan(predicted)
+    assert random.mean() == pytest.approx(0.3, abs=0.015)
+    assert np.all(predicted[~random] == 1.0) and np.all(actions[~random] == 1)
+    counts = np.bincount(actions[random], minlength=4) / random.sum()
+    np.testing.assert_allclose(counts, 0.25, atol=0.02)
+    assert all(np.isnan(select_action(q, 1.0, rng)[1]) for _ in range(50))
+    assert select_action(q, 0.0, rng) == (1, 1.0)
+
+
+def test_softmax_selection_follows_the_boltzmann_distribution():
+    rng = np.random.default_rng(1)
+    q = np.array([0.0, 1.0, 0.5, -1.0])
+    actions = [select_action(q, 0.0, rng, softmax_temperature=0.5) for _ in range(20000)]
+    freq = np.bincount([a for a, _ in actions], minlength=4) / len(actions)
+    p = np.exp(q / 0.5) / np.exp(q / 0.5).sum()
+    np.testing.assert_allclose(freq, p, atol=0.015)
+    assert all(pred == q[a] for a, pred in actions[:100])
+
+
+def test_agent_act_records_q_of_greedy_action():
+    agent = FittedQ(hp())
+    frame = np.full((64, 64), 100, dtype=np.uint8)
+    action, predicted = agent.act(frame, 0.0, np.random.default_rng(0))
+    q = agent.q_values(frame)
+    assert action == int(np.argmax(q)) and predicted == pytest.approx(q[action])
+
+
+def test_hyperparameters_are_validated():
+    with pytest.raises(ValueError, match="gamma"):
+        RCNFQHyperparameters(gamma=1.5)
+    with pytest.raises(ValueError, match="epsilon_schedule"):
+        RCNFQHyperparameters(episodes=3)
+    with pytest.raises(ValueError, match="target_update_every"):
+        RCNFQHyperparameters(target_update_every=0)
+    with pytest.raises(KeyError, match="unknown RC-NFQ preset"):
+        preset("batch9")
+
+
+def test_presets_match_chapter_8():
+    b1, b2, b3, nd = preset("batch1"), preset("batch2"), preset("batch3"), preset("no_dropout")
+    assert (b1.iterations, b1.full_batch, b1.learning_rate, b1.target_update_every) == (
+        1000,
+        True,
+        1e-3,
+        200,
+    )
+    assert (b2.iterations, b2.learning_rate, b2.target_update_every) == (1650, 2.5e-5, 400)
+    assert b3.full_batch is False
+    assert (nd.dropout, nd.full_batch, nd.learning_rate) == (0.0, False, 2.5e-4)
+
+
+def test_too_few_tuples_for_a_validation_split():
+    with pytest.raises(ValueError, match="too few"):
+        FittedQ(hp()).fit(random_transitions(5), progress=False)
+
+
+def test_episode_summaries():
+    rewards = reward_summary([np.array([1.0, -1.0, 0.5]), np.array([-0.5])])
+    assert rewards["total_reward"].tolist() == [0.5, -0.5]
+    q = q_prediction_summary([np.array([0, 0, 2, 1])], [np.array([0.5, np.nan, -1.0, np.nan])])
+    forward = q[q.action == "forward"].iloc[0]
+    assert (forward["mean"], forward["action_count"]) == (0.5, 2)
+    assert np.isnan(q[q.action == "backward"].iloc[0]["mean"])
