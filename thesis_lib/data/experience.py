@@ -240,13 +240,13 @@ class Episode:
                 f"{where}: actions has shape {actions.shape}, expected ({n},) "
                 f"(one per step; frames holds {n + 1} = steps + 1)"
             )
-        if not np.issubdtype(actions.dtype, np.integer):
-            if not np.issubdtype(actions.dtype, np.floating) or np.any(
-                actions != np.round(actions)
-            ):
-                raise ExperienceFormatError(
-                    f"{where}: actions must be integer ids, got dtype {actions.dtype}"
-                )
+        whole = np.issubdtype(actions.dtype, np.integer) or (
+            np.issubdtype(actions.dtype, np.floating) and np.all(actions == np.round(actions))
+        )
+        if not whole:
+            raise ExperienceFormatError(
+                f"{where}: actions must be integer ids, got dtype {actions.dtype}"
+            )
         out = (actions < 0) | (actions >= self.n_actions)
         if out.any():
             i = int(np.flatnonzero(out)[0])
@@ -778,6 +778,17 @@ def load_2016_layout(
                 f"{source.where(stem)}: shape {arr.shape}, expected ({n},) with N >= 1 "
                 f"(one entry per tuple, N = len(D_a))"
             )
+    if not np.issubdtype(actions.dtype, np.integer):
+        raise ExperienceFormatError(
+            f"{source.where('D_a')}: actions must be integer ids, got dtype {actions.dtype}"
+        )
+    out = (actions < 0) | (actions >= n_actions)
+    if out.any():
+        i = int(np.flatnonzero(out)[0])
+        raise ExperienceFormatError(
+            f"{source.where('D_a')}: D_a[{i}] = {actions[i]} is not an action id in "
+            f"0..{n_actions - 1} ({', '.join(ACTION_NAMES[:n_actions])})"
+        )
     rewards = source.load("D_r")
     if not np.issubdtype(rewards.dtype, np.floating) and not np.issubdtype(
         rewards.dtype, np.integer
