@@ -12,6 +12,19 @@ from typing import Any
 
 _EXPORTS: dict[str, str] = {
     # name: submodule
+    "ACTION_NAMES": "experience",
+    "Episode": "experience",
+    "ExperienceFormatError": "experience",
+    "ExperienceSet": "experience",
+    "PIXEL_SCALINGS": "experience",
+    "Transitions": "experience",
+    "decode_pixels": "experience",
+    "detect_pixel_scaling": "experience",
+    "encode_pixels": "experience",
+    "load_2016_layout": "experience",
+    "load_experience": "experience",
+    "write_2016_layout": "experience",
+    "write_experience": "experience",
 }
 
 
