@@ -242,3 +242,51 @@ def test_episode_summaries():
     forward = q[q.action == "forward"].iloc[0]
     assert (forward["mean"], forward["action_count"]) == (0.5, 2)
     assert np.isnan(q[q.action == "backward"].iloc[0]["mean"])
+
+
+def test_figures_and_tables_of_chapter_8(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from thesis_lib import tables
+    from thesis_lib.plots import rcnfq as plots
+
+    data = learnable_problem(60)
+    history = FittedQ(hp(iterations=6, target_update_every=2)).fit(data, progress=False)
+    fig = plots.figure_8_1(history)
+    detail = fig.axes[1]
+    # (b) marks the last iteration before each later update green and the first after it red
+    offsets = [c.get_offsets() for c in detail.collections]
+    assert [list(o[:, 0]) for o in offsets[:2]] == [[1, 3], [2, 4]]
+    assert offsets[2][0, 0] == history.best_iteration
+    figures = [
+        fig,
+        plots.figure_8_2({(1e-3, True): history, (1e-3, False): history}),
+        plots.figure_8_3(history, history),
+        plots.figure_8_5([-0.3, -0.2]),
+        plots.figure_8_7(history),
+    ]
+    summary = q_prediction_summary([np.array([0, 1, 2, 3])], [np.array([0.1, np.nan, 0.3, 0.4])])
+    figures.append(plots.figure_8_6(summary))
+    for k, figure in enumerate(figures):
+        figure.savefig(tmp_path / f"f{k}.png")
+        plt.close(figure)
+
+    t42 = tables.table_4_2(preset("batch2"))
+    assert t42["Hyperparameter"].tolist()[:3] == ["γ", "α_lr", "α_freq"]
+    assert t42.set_index("Field").loc["learning_rate", "Value"] == "2.5e-05"
+    t83 = tables.table_8_3({(2.5e-5, True): history})
+    row = t83[t83["Learning Rate"] == 2.5e-5].iloc[0]
+    assert (
+        row["kit full-batch"] == history.best_validation_loss and row["thesis full-batch"] == 1.00
+    )
+    assert len(t83) == 4 and np.isnan(row["kit mini-batch"])
+    t84 = tables.table_8_4([np.array([-1.0, 0.0])])
+    assert t84.loc[0, "kit total reward"] == -1.0 and t84.loc[0, "thesis total reward"] == -2381.5
+    t85 = tables.table_8_5(summary)
+    left4 = t85[(t85.Episode == 4) & (t85.Action == "left")].iloc[0]
+    assert left4["thesis action_count"] == 4231 and left4["thesis min"] == -2.19
+    first = t85[(t85.Episode == 1) & (t85.Action == "forward")].iloc[0]
+    assert first["kit mean"] == pytest.approx(0.1) and first["thesis action_count"] == 1296

@@ -150,3 +150,135 @@ def to_markdown(frame: pd.DataFrame, float_format: str = "{:.4g}") -> str:
         "| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)
     ]
     return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------
+# Chapter 8 / RC-NFQ tables (Tables 4.2, 8.3, 8.4, 8.5)
+# ---------------------------------------------------------------------------
+
+
+def table_4_2(
+    hyperparameters: object | None = None, include_kit_settings: bool = False
+) -> pd.DataFrame:
+    """Table 4.2: the RC-NFQ hyperparameters with the values in use.
+
+    Built from :class:`thesis_lib.rcnfq.RCNFQHyperparameters` (default: its
+    defaults, which are batch 1's). ``include_kit_settings`` adds the knobs the
+    thesis varies in Chapter 8 but does not list (full batch, validation split,
+    ε schedule, wiring, RMSprop constants) below the eight thesis rows.
+    """
+    from dataclasses import fields
+
+    from thesis_lib.rcnfq import TABLE_4_2_SYMBOLS, RCNFQHyperparameters
+
+    hp = hyperparameters if hyperparameters is not None else RCNFQHyperparameters()
+    rows = [
+        [symbol, description, getattr(hp, name), name]
+        for name, (symbol, description) in TABLE_4_2_SYMBOLS.items()
+    ]
+    if include_kit_settings:
+        for f in fields(hp):
+            if f.name not in TABLE_4_2_SYMBOLS and f.name not in ("device", "chunk_size"):
+                rows.append(["-", "kit setting (not in Table 4.2)", getattr(hp, f.name), f.name])
+    frame = pd.DataFrame(rows, columns=["Hyperparameter", "Description", "Value", "Field"])
+    frame["Value"] = frame["Value"].astype(str)
+    return frame
+
+
+def _best(value: object) -> float:
+    """A best validation loss given as a number or a FitHistory."""
+    return float(getattr(value, "best_validation_loss", value))
+
+
+def table_8_3(results: dict[tuple[float, bool], object]) -> pd.DataFrame:
+    """Table 8.3: best validation loss by learning rate, full vs mini batch, with the thesis's.
+
+    ``results[(learning_rate, full_batch)]`` is a best validation loss or a
+    :class:`~thesis_lib.rcnfq.FitHistory`. Learning rates the thesis used are
+    always listed (kit cells NaN where not run).
+    """
+    from thesis_lib.registry import item
+
+    thesis = item("Table 8.3").thesis_values
+    rates = sorted(set(thesis["full_batch"]) | {lr for lr, _ in results}, reverse=True)
+    rows = []
+    for lr in rates:
+        rows.append(
+            {
+                "Learning Rate": lr,
+                "kit full-batch": _best(results[(lr, True)])
+                if (lr, True) in results
+                else float("nan"),
+                "thesis full-batch": thesis["full_batch"].get(lr, float("nan")),
+                "kit mini-batch": _best(results[(lr, False)])
+                if (lr, False) in results
+                else float("nan"),
+                "thesis mini-batch": thesis["mini_batch"].get(lr, float("nan")),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def table_8_4(rewards_per_episode: list) -> pd.DataFrame:
+    """Table 8.4: average and total reward per episode, kit beside thesis.
+
+    ``rewards_per_episode`` is a list of per-step reward arrays (one per
+    episode). The thesis's episodes had 5000 steps; compare averages when the
+    kit's episodes are shorter.
+    """
+    import numpy as np
+
+    from thesis_lib.registry import item
+
+    thesis = item("Table 8.4").thesis_values
+    n = max(len(rewards_per_episode), len(thesis["average_reward"]))
+    rows = []
+    for k in range(n):
+        r = (
+            np.asarray(rewards_per_episode[k], dtype=float)
+            if k < len(rewards_per_episode)
+            else None
+        )
+        has_thesis = k < len(thesis["average_reward"])
+        rows.append(
+            {
+                "Episode": k + 1,
+                "epsilon (thesis)": thesis["epsilon"][k] if has_thesis else float("nan"),
+                "kit steps": len(r) if r is not None else 0,
+                "kit average reward": float(r.mean()) if r is not None else float("nan"),
+                "thesis average reward": thesis["average_reward"][k]
+                if has_thesis
+                else float("nan"),
+                "kit total reward": float(r.sum()) if r is not None else float("nan"),
+                "thesis total reward": thesis["total_reward"][k] if has_thesis else float("nan"),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def table_8_5(kit_summary: pd.DataFrame) -> pd.DataFrame:
+    """Table 8.5: predicted Q (mean, min, max) of the greedy actions and the count of
+    every action, per episode and action, kit beside thesis.
+
+    ``kit_summary`` is :func:`thesis_lib.rcnfq.q_prediction_summary` output
+    (columns episode, action, mean, min, max, action_count). NaN means no greedy
+    action was taken (the thesis prints "-").
+    """
+    from thesis_lib.plots.rcnfq import thesis_q_frame
+
+    thesis = thesis_q_frame().rename(
+        columns={c: f"thesis {c}" for c in ("mean", "min", "max", "action_count")}
+    )
+    kit = kit_summary.rename(
+        columns={c: f"kit {c}" for c in ("mean", "min", "max", "action_count")}
+    )
+    merged = pd.merge(kit, thesis, on=["episode", "action"], how="outer")
+    order = {name: k for k, name in enumerate(("forward", "backward", "left", "right"))}
+    merged = merged.sort_values(
+        ["episode", "action"], key=lambda c: c.map(order) if c.name == "action" else c
+    )
+    columns = ["episode", "action"]
+    for stat in ("mean", "min", "max", "action_count"):
+        columns += [f"kit {stat}", f"thesis {stat}"]
+    merged = merged[columns].rename(columns={"episode": "Episode", "action": "Action"})
+    return merged.reset_index(drop=True)

@@ -1,0 +1,236 @@
+"""Figures 8.1-8.7 of Chapter 8 (RC-NFQ on the robot).
+
+The learning-curve figures take :class:`thesis_lib.rcnfq.FitHistory` objects
+(anything with ``train_loss``, ``validation_loss``, ``target_updates`` and
+``best_iteration``). The thesis's colours are kept: training loss blue,
+validation loss green, lowest validation loss yellow; in the enlarged view of
+Figure 8.1b the last iteration before each target update is green and the first
+after it red. Every function returns the matplotlib ``Figure``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from thesis_lib.registry import item
+
+TRAIN_COLOR = "tab:blue"
+VALIDATION_COLOR = "tab:green"
+BEST_COLOR = "gold"
+AFTER_UPDATE_COLOR = "tab:red"
+ACTION_NAMES = ("forward", "backward", "left", "right")
+
+
+def _curves(history: Any) -> tuple[np.ndarray, np.ndarray, list[int], int]:
+    train = np.asarray(history.train_loss, dtype=float)
+    val = np.asarray(history.validation_loss, dtype=float)
+    if len(train) == 0:
+        raise ValueError("the fit history is empty; run FittedQ.fit first")
+    return train, val, list(history.target_updates), int(history.best_iteration)
+
+
+def _mark_best(ax: Axes, val: np.ndarray, best: int) -> None:
+    if 0 <= best < len(val):
+        ax.scatter(
+            [best],
+            [val[best]],
+            s=90,
+            color=BEST_COLOR,
+            edgecolor="black",
+            zorder=5,
+            label=f"lowest validation {val[best]:.4g} (iteration {best})",
+        )
+
+
+def plot_learning_curves(
+    history: Any,
+    ax: Axes | None = None,
+    title: str | None = None,
+    log_scale: bool = False,
+    legend: bool = True,
+) -> Axes:
+    """Training (blue) and validation (green) loss per iteration, lowest validation
+    loss in yellow, target-network updates as dotted lines (Figure 8.1a style)."""
+    train, val, updates, best = _curves(history)
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 4))
+    it = np.arange(len(train))
+    ax.plot(it, train, color=TRAIN_COLOR, lw=1, label="training loss")
+    ax.plot(it, val, color=VALIDATION_COLOR, lw=1, label="validation loss")
+    for k, update in enumerate(u for u in updates if u > 0):
+        ax.axvline(update, color="0.6", ls=":", lw=1, label="target update" if k == 0 else None)
+    _mark_best(ax, val, best)
+    ax.set_xlabel("iteration (epoch)")
+    ax.set_ylabel("MSE loss")
+    if log_scale:
+        ax.set_yscale("log")
+    if title:
+        ax.set_title(title)
+    if legend:
+        ax.legend(fontsize=7, loc="upper right")
+    return ax
+
+
+def plot_validation_detail(history: Any, ax: Axes | None = None, title: str | None = None) -> Axes:
+    """Validation loss only (Figure 8.1b): the last iteration before each target
+    update in green, the first after it in red, the lowest in yellow."""
+    _, val, updates, best = _curves(history)
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(np.arange(len(val)), val, color="0.3", lw=1, label="validation loss")
+    later = [u for u in updates if 0 < u < len(val)]
+    if later:
+        before = [u - 1 for u in later]
+        ax.scatter(
+            before, val[before], color=VALIDATION_COLOR, zorder=4, label="last before update"
+        )
+        ax.scatter(
+            later, val[later], color=AFTER_UPDATE_COLOR, zorder=4, label="first after update"
+        )
+    _mark_best(ax, val, best)
+    ax.set_xlabel("iteration (epoch)")
+    ax.set_ylabel("validation MSE")
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=7, loc="upper right")
+    return ax
+
+
+def figure_8_1(history: Any) -> Figure:
+    """Figure 8.1: (a) training and validation loss of batch 1, (b) validation enlarged."""
+    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.2))
+    plot_learning_curves(history, a, title="(a) training and validation loss")
+    plot_validation_detail(history, b, title="(b) validation loss around target updates")
+    fig.suptitle("Figure 8.1: NFQ losses between target-network updates, batch 1")
+    fig.tight_layout()
+    return fig
+
+
+def _lr_label(lr: float) -> str:
+    return f"η = {lr:.2g}"
+
+
+def figure_8_2(histories: Mapping[tuple[float, bool], Any]) -> Figure:
+    """Figure 8.2: learning curves in a grid, one row per learning rate η, columns
+    full batch and mini batch. ``histories[(lr, full_batch)]`` is a FitHistory."""
+    if not histories:
+        raise ValueError("no histories to plot")
+    rates = sorted({lr for lr, _ in histories}, reverse=True)
+    fig, axes = plt.subplots(len(rates), 2, figsize=(12, 2.8 * len(rates)), squeeze=False)
+    for row, lr in enumerate(rates):
+        for col, full in enumerate((True, False)):
+            ax = axes[row, col]
+            kind = "full batch" if full else "mini batch"
+            if (lr, full) in histories:
+                plot_learning_curves(
+                    histories[(lr, full)], ax, title=f"{_lr_label(lr)}, {kind}", legend=row == 0
+                )
+            else:
+                ax.set_axis_off()
+                ax.set_title(f"{_lr_label(lr)}, {kind}: not run")
+    fig.suptitle("Figure 8.2: RMSprop learning rate and full vs mini batch (target every 200)")
+    fig.tight_layout()
+    return fig
+
+
+def figure_full_vs_mini(full: Any, mini: Any, title: str) -> Figure:
+    """Figures 8.3 and 8.4: the same fit with full-batch (left) and mini-batch (right) RMSprop."""
+    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.2), sharey=True)
+    plot_learning_curves(full, a, title="full batch")
+    plot_learning_curves(mini, b, title="mini batch")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def figure_8_3(full: Any, mini: Any) -> Figure:
+    """Figure 8.3: η = 2.5e-5, 400 iterations between target updates, after episode 2."""
+    return figure_full_vs_mini(full, mini, "Figure 8.3: η = 2.5e-5, target every 400, episode 2")
+
+
+def figure_8_4(full: Any, mini: Any) -> Figure:
+    """Figure 8.4: the same after episode 3."""
+    return figure_full_vs_mini(full, mini, "Figure 8.4: η = 2.5e-5, target every 400, episode 3")
+
+
+def figure_8_5(
+    kit_average_rewards: Sequence[float], label: str = "kit (simulated robot)"
+) -> Figure:
+    """Figure 8.5: average reward per episode, the kit's beside the thesis's (Table 8.4)."""
+    thesis = item("Figure 8.5").thesis_values["average_reward"]
+    kit = np.asarray(kit_average_rewards, dtype=float)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(np.arange(1, len(thesis) + 1), thesis, "o--", color="0.4", label="thesis (real robot)")
+    ax.plot(np.arange(1, len(kit) + 1), kit, "o-", color=TRAIN_COLOR, label=label)
+    ax.axhline(0, color="0.8", lw=0.8)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("average reward per step")
+    ax.set_xticks(np.arange(1, max(len(kit), len(thesis)) + 1))
+    ax.set_title("Figure 8.5: average reward per episode")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _q_panel(ax: Axes, frame: pd.DataFrame, title: str) -> None:
+    actions = [a for a in ACTION_NAMES if a in set(frame["action"])]
+    width = 0.18
+    for k, action in enumerate(actions):
+        rows = frame[frame["action"] == action].dropna(subset=["mean"])
+        x = rows["episode"].to_numpy() + (k - (len(actions) - 1) / 2) * width
+        mean = rows["mean"].to_numpy()
+        err = np.vstack([mean - rows["min"].to_numpy(), rows["max"].to_numpy() - mean])
+        ax.errorbar(x, mean, yerr=err, fmt="o", capsize=3, label=action)
+    ax.set_xticks(sorted(set(frame["episode"])))
+    ax.set_xlabel("episode")
+    ax.set_ylabel("predicted Q of the action taken")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+
+
+def thesis_q_frame() -> pd.DataFrame:
+    """Table 8.5's thesis numbers as a long frame (episode, action, mean, min, max, action_count)."""
+    values = item("Table 8.5").thesis_values
+    rows = []
+    for episode, counts in values["action_count"].items():
+        for a, name in enumerate(values["actions"]):
+            has_q = episode in values["mean_q"]
+            rows.append(
+                {
+                    "episode": episode,
+                    "action": name,
+                    "mean": values["mean_q"][episode][a] if has_q else np.nan,
+                    "min": values["min_q"][episode][a] if has_q else np.nan,
+                    "max": values["max_q"][episode][a] if has_q else np.nan,
+                    "action_count": counts[a],
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def figure_8_6(kit_summary: pd.DataFrame) -> Figure:
+    """Figure 8.6: mean (dot) and min-max (bar) of the predicted Q per action and
+    episode; the kit (``rcnfq.q_prediction_summary``) beside the thesis (Table 8.5).
+    Episodes with no greedy action (ε = 1) have no bar, as in the thesis."""
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.2), sharey=True)
+    _q_panel(a, kit_summary, "kit (simulated robot)")
+    _q_panel(b, thesis_q_frame(), "thesis (real robot, Table 8.5)")
+    fig.suptitle("Figure 8.6: predicted Q-values (mean, minimum, maximum) per action taken")
+    fig.tight_layout()
+    return fig
+
+
+def figure_8_7(history: Any) -> Figure:
+    """Figure 8.7: NFQ without dropout, mini-batch RMSprop, η = 2.5e-4 (overfitting)."""
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    plot_learning_curves(history, ax, log_scale=True)
+    ax.set_title("Figure 8.7: no dropout, mini batch, η = 2.5e-4")
+    fig.tight_layout()
+    return fig
