@@ -151,6 +151,21 @@ def test_resume_is_exact(tmp_path, full_batch):
     assert resumed.best_iteration == expected.best_iteration
     for name, value in whole.q.state_dict().items():
         assert torch.equal(value, resumed_agent.q.state_dict()[name]), name
+    # the interrupted object itself can also carry on from the (now finished) checkpoint
+    assert (
+        first.fit(data, progress=False, checkpoint_dir=tmp_path).train_loss == expected.train_loss
+    )
+
+
+def test_the_same_object_resumes_after_stop_after(tmp_path):
+    data = random_transitions(40, seed=8)
+    settings = hp(iterations=4, target_update_every=2)
+    expected = FittedQ(settings).fit(data, progress=False)
+    agent = FittedQ(settings)
+    agent.fit(data, progress=False, checkpoint_dir=tmp_path, stop_after=2)
+    agent.fit(data, progress=False, checkpoint_dir=tmp_path, stop_after=1)  # no step backwards
+    history = agent.fit(data, progress=False, checkpoint_dir=tmp_path)
+    assert history.train_loss == expected.train_loss
 
 
 def test_checkpoint_of_another_fit_is_refused(tmp_path):

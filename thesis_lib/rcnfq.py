@@ -459,6 +459,7 @@ class FittedQ:
         self.q_target = copy.deepcopy(self.q).eval()
         self.q_target.requires_grad_(False)
         self.histories: list[FitHistory] = []
+        self._interrupted: dict[str, str] = {}  # checkpoint path -> start-weights fingerprint
 
     # -- inference ---------------------------------------------------------
 
@@ -547,7 +548,9 @@ class FittedQ:
                 ends exactly where an uninterrupted fit would.
             progress: show a tqdm bar with each iteration's losses.
             stop_after: stop after this many iterations in total (a checkpoint is
-                written); call ``fit`` again with the same ``checkpoint_dir`` to go on.
+                written); call ``fit`` again with the same ``checkpoint_dir`` (on this
+                or a fresh ``FittedQ`` with the same settings) to go on. Without a
+                checkpoint_dir the next ``fit`` starts a new fit from the current Q.
             restore_best: load the parameters with the lowest validation loss into
                 Q at the end (what the thesis kept for the next episode).
         """
@@ -583,7 +586,8 @@ class FittedQ:
         ckpt_path = Path(checkpoint_dir) / CHECKPOINT_NAME if checkpoint_dir else None
         identity = {
             "data": _fingerprint(transitions),
-            "start_model": _model_fingerprint(self.q),
+            "start_model": self._interrupted.pop(str(ckpt_path), None)
+            or _model_fingerprint(self.q),
             "hyperparameters": {k: v for k, v in hp.to_dict().items() if k != "device"},
         }
         if ckpt_path is not None and ckpt_path.exists():
@@ -615,6 +619,7 @@ class FittedQ:
             _atomic_save(payload, ckpt_path)
 
         stop = hp.iterations if stop_after is None else min(stop_after, hp.iterations)
+        stop = max(stop, start)  # never step a checkpoint backwards
         targets: torch.Tensor | None = None
         bar = tqdm(
             range(start, stop),
@@ -647,7 +652,10 @@ class FittedQ:
                 best_state = _cpu_state(self.q)
             bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}", refresh=False)
         bar.close()
-        checkpoint(stop)
+        if stop > start or ckpt_path is None or not ckpt_path.exists():
+            checkpoint(stop)
+        if stop < hp.iterations and ckpt_path is not None:
+            self._interrupted[str(ckpt_path)] = identity["start_model"]
         if stop == hp.iterations:
             self.histories.append(history)
             if restore_best:
