@@ -305,3 +305,15 @@ def test_figures_and_tables_of_chapter_8(tmp_path):
     assert left4["thesis action_count"] == 4231 and left4["thesis min"] == -2.19
     first = t85[(t85.Episode == 1) & (t85.Action == "forward")].iloc[0]
     assert first["kit mean"] == pytest.approx(0.1) and first["thesis action_count"] == 1296
+
+
+def test_save_and_load_keep_the_q_function(tmp_path):
+    data = random_transitions(30)
+    agent = FittedQ(hp(iterations=2, target_update_every=1))
+    agent.fit(data, progress=False)
+    agent.save(tmp_path / "agent.pt")
+    again = FittedQ.load(tmp_path / "agent.pt", device="cpu")
+    frames = data.frames[:5]
+    np.testing.assert_array_equal(agent.q_values(frames), again.q_values(frames))
+    assert again.histories[0].train_loss == agent.histories[0].train_loss
+    assert again.hyperparameters == agent.hyperparameters
