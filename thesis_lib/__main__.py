@@ -16,18 +16,10 @@ def main(argv: list[str] | None = None) -> int:
     rep.add_argument("--seed", type=int, default=0)
     rep.add_argument("--results", default=str(RESULTS_ROOT), help="results root folder")
     rep.add_argument("--timeout", type=float, default=None, help="per-notebook limit in seconds")
-    rep.add_argument(
-        "--only",
-        nargs="*",
-        default=None,
-        help="run only notebooks whose name starts with one of these prefixes",
-    )
-    rep.add_argument(
-        "--log-output",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="stream cell output (default: on for the thesis budget)",
-    )
+    rep.add_argument("--only", nargs="*", default=None,
+                     help="run only notebooks whose name starts with one of these prefixes")
+    rep.add_argument("--log-output", action=argparse.BooleanOptionalAction, default=None,
+                     help="stream cell output (default: on for the thesis budget)")
     args = parser.parse_args(argv)
 
     notebooks = discover()

@@ -85,46 +85,25 @@ def run_notebook(
     results_dir.mkdir(parents=True, exist_ok=True)
     output = results_dir / notebook.name
     command = [
-        sys.executable,
-        "-m",
-        "papermill",
-        str(notebook.resolve()),
-        str(output),
-        "-k",
-        "python3",
-        "--cwd",
-        str(notebook.resolve().parent),
-        "--execution-timeout",
-        str(int(timeout_s)),
-        "-p",
-        "budget",
-        budget,
-        "-p",
-        "seed",
-        str(seed),
-        "-p",
-        "results_dir",
-        str(results_dir),
+        sys.executable, "-m", "papermill", str(notebook.resolve()), str(output),
+        "-k", "python3",
+        "--cwd", str(notebook.resolve().parent),
+        "--execution-timeout", str(int(timeout_s)),
+        "-p", "budget", budget,
+        "-p", "seed", str(seed),
+        "-p", "results_dir", str(results_dir),
         "--no-progress-bar",
     ]
     if log_output:
         command.append("--log-output")
-    env = dict(
-        os.environ,
-        PYTHONPATH=os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")])),
-    )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO_ROOT),
+                                                                     os.environ.get("PYTHONPATH")])))
     started = time.perf_counter()
     # A new session gives papermill and its kernel one process group to kill on timeout.
     # With log_output the cell outputs (progress bars included) stream to the terminal.
     capture = None if log_output else subprocess.PIPE
-    proc = subprocess.Popen(
-        command,
-        env=env,
-        start_new_session=True,
-        stdout=capture,
-        stderr=subprocess.STDOUT if capture else None,
-        text=True,
-    )
+    proc = subprocess.Popen(command, env=env, start_new_session=True,
+                            stdout=capture, stderr=subprocess.STDOUT if capture else None, text=True)
     try:
         log, _ = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
@@ -181,9 +160,7 @@ def _write_metadata(results_dir: Path, budget: str, seed: int, runs: list[Notebo
             previous = json.loads(meta_path.read_text()).get("notebooks", {})
         except ValueError:
             previous = {}
-    previous.update(
-        {r.notebook: {"seconds": round(r.seconds, 1), "output": r.output} for r in runs}
-    )
+    previous.update({r.notebook: {"seconds": round(r.seconds, 1), "output": r.output} for r in runs})
     meta = {
         "budget": budget,
         "seed": seed,
