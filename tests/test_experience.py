@@ -236,3 +236,12 @@ def test_failed_load_leaves_the_buffer_untouched(tmp_path):
     with pytest.raises(ExperienceFormatError):
         data.append(load_2016_layout(folder))
     assert data.n_episodes == 2 and len(data) == 10
+
+
+def test_bright_wrapped_data_is_reported_as_centered_since_the_wrap_did_not_change_it(tmp_path):
+    data = ExperienceSet([make_episode()])
+    data.episodes[0].frames[:] = np.maximum(data.episodes[0].frames, 128)
+    path = write_2016_layout(data, tmp_path / "d", pixel_scaling="wrapped")
+    loaded = load_2016_layout(path)
+    assert loaded.pixel_scaling == "centered"
+    assert loaded.equals(data)

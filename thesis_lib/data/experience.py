@@ -91,12 +91,16 @@ KIT_PIXEL_SCALING = "uint8 gray levels 0..255 (networks apply (x - 128) / 128)"
 
 PixelScaling = Literal["wrapped", "centered", "raw", "unit"]
 PIXEL_SCALINGS: dict[str, str] = {
-    "wrapped": "2016 code: ((x - 128) mod 256) / 128, in [0, 2) with a jump at gray level 128",
     "centered": "intended thesis scaling: (x - 128) / 128, in [-1, 1)",
+    "wrapped": "2016 code: ((x - 128) mod 256) / 128, in [0, 2) with a jump at gray level 128",
     "raw": "gray levels 0..255 as floats",
     "unit": "x / 255, in [0, 1]",
 }
-"""Pixel scalings a 2016-layout float array may carry, and how each maps gray level x."""
+"""Pixel scalings a 2016-layout float array may carry, and how each maps gray level x.
+
+Detection prefers this order: data with every gray level >= 128 is the same
+under centered and wrapped, and is reported as centered (the wrap did not
+change it)."""
 
 LAYOUT_2016_REQUIRED = ("D_s", "D_a", "D_r", "D_s_prime")
 LAYOUT_2016_OPTIONAL = ("episode_r_history", "q_predicted")
@@ -604,32 +608,46 @@ def encode_pixels(frames: np.ndarray, scaling: str) -> np.ndarray:
     raise ValueError(f"unknown pixel scaling {scaling!r}; known: {', '.join(PIXEL_SCALINGS)}")
 
 
+_GRID: dict[str, tuple[float, float]] = {
+    # scaling: (multiplier m, offset c) with m * v + c = an integer k in 0..255
+    "wrapped": (128.0, 0.0),
+    "centered": (128.0, 128.0),
+    "raw": (1.0, 0.0),
+    "unit": (255.0, 0.0),
+}
+GRID_TOLERANCE = 1e-3
+"""How far (in gray levels) a stored value may sit from an exact gray level.
+
+float32 rounding of x / 255 is about 1e-5 gray levels; anything further off is not
+data in that scaling, and is refused rather than rounded."""
+_CHUNK = 1024
+
+
 def decode_pixels(values: np.ndarray, scaling: str) -> np.ndarray | None:
     """Invert :func:`encode_pixels` exactly; ``None`` if ``values`` are not in that scaling.
 
-    The wrapped scaling stores v = ((x - 128) mod 256) / 128, so 128 v is an
-    integer in 0..255 and x = (128 v + 128) mod 256. A value counts as in a
-    scaling only if re-encoding the decoded gray levels gives it back bitwise.
+    For each scaling m v + c is a gray-level index k in 0..255 (m = 128 and c = 0
+    for wrapped, since v = ((x - 128) mod 256) / 128, giving x = (k + 128) mod 256;
+    m = 128, c = 128 for centered, x = k; m = 1 for raw; m = 255 for unit). Every
+    value must lie within :data:`GRID_TOLERANCE` of an integer k in 0..255, so
+    off-grid or out-of-range data is never rounded or clipped into gray levels.
+    Works in chunks of frames, so large arrays need little extra memory.
     """
-    v = np.asarray(values, dtype=np.float32)
-    if scaling == "wrapped":
-        k = np.rint(v.astype(np.float64) * 128)
-        if k.min() < 0 or k.max() > 255:
-            return None
-        x = ((k.astype(np.int64) + 128) % 256).astype(np.uint8)
-    elif scaling == "centered":
-        k = np.rint(v.astype(np.float64) * 128 + 128)
-        if k.min() < 0 or k.max() > 255:
-            return None
-        x = k.astype(np.uint8)
-    elif scaling in ("raw", "unit"):
-        k = np.rint(v.astype(np.float64) * (255 if scaling == "unit" else 1))
-        if k.min() < 0 or k.max() > 255:
-            return None
-        x = k.astype(np.uint8)
-    else:
+    if scaling not in _GRID:
         raise ValueError(f"unknown pixel scaling {scaling!r}; known: {', '.join(PIXEL_SCALINGS)}")
-    return x if np.array_equal(encode_pixels(x, scaling), v) else None
+    m, c = _GRID[scaling]
+    values = np.asarray(values)
+    out = np.empty(values.shape, dtype=np.uint8)
+    flat_in = values.reshape(len(values), -1) if values.ndim else values.reshape(1, 1)
+    flat_out = out.reshape(flat_in.shape)
+    for i in range(0, len(flat_in), _CHUNK):
+        k_real = flat_in[i : i + _CHUNK].astype(np.float64) * m + c
+        k = np.rint(k_real)
+        if k.min() < 0 or k.max() > 255 or np.abs(k_real - k).max() > GRID_TOLERANCE:
+            return None
+        k = k.astype(np.int64)
+        flat_out[i : i + _CHUNK] = (k + 128) % 256 if scaling == "wrapped" else k
+    return out
 
 
 def matching_pixel_scalings(values: np.ndarray, where: str) -> tuple[list[str], np.ndarray]:
