@@ -437,6 +437,13 @@ def _model_fingerprint(model: nn.Module) -> str:
     return digest.hexdigest()
 
 
+def _tensor(array: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """A tensor sharing memory with ``array`` where possible (copied only if read-only)."""
+    if isinstance(array, torch.Tensor):
+        return array
+    return torch.from_numpy(np.require(np.asarray(array), requirements=["C", "W"]))
+
+
 def _cpu_state(model: nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
@@ -465,7 +472,7 @@ class FittedQ:
 
     def q_values(self, frames: np.ndarray | torch.Tensor) -> np.ndarray:
         """Q(s, a) for every action, eval mode: one uint8 frame -> ``(4,)``, N frames -> ``(N, 4)``."""
-        x = torch.as_tensor(np.asarray(frames))
+        x = _tensor(frames)
         single = x.dim() == 2
         if single:
             x = x.unsqueeze(0)
@@ -569,7 +576,7 @@ class FittedQ:
         if int(transitions.actions.min()) < 0 or int(transitions.actions.max()) >= self.q.n_actions:
             raise ValueError(f"actions must be ids in 0..{self.q.n_actions - 1}")
         dev = self.device
-        frames = torch.as_tensor(transitions.frames).to(dev)
+        frames = _tensor(transitions.frames).to(dev)
         s_idx = torch.as_tensor(transitions.state_index, dtype=torch.long).to(dev)
         sp_idx = torch.as_tensor(transitions.next_index, dtype=torch.long).to(dev)
         actions = torch.as_tensor(transitions.actions, dtype=torch.long).to(dev)
