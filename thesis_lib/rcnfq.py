@@ -29,8 +29,10 @@ How this implementation reads Algorithm 3 (decisions, not facts from the thesis)
   tuples (computed in chunks of ``chunk_size`` whose gradients are accumulated
   into that one step); with ``full_batch=False`` one shuffled pass over the
   training tuples in mini-batches of α_samples, one RMSprop step per mini-batch.
-  α_samples is not given in the thesis; the default 128 is the Keras default
-  ``batch_size`` of the time, which the 2016 code most likely left unchanged.
+  α_samples is not given in the thesis (nor in REFERENCE_NOTES.md); the default
+  128 is the default ``batch_size`` of Keras ``fit`` at the time, i.e. what the
+  2016 code used if it did not set one. This is an assumption; change
+  ``samples`` to test others.
 * **Target updates.** Q̂ ← Q happens at the start of iterations 0, α_freq,
   2α_freq, ... ("if k is a multiple of α_freq"), so each target period is
   α_freq iterations long and Q̂ equals Q when the fit starts (line 4). Because
@@ -451,8 +453,11 @@ def _cpu_state(model: nn.Module) -> dict[str, torch.Tensor]:
 class FittedQ:
     """Q and Q̂ of Algorithm 3 (lines 2-4) and the fitted-Q iterations (lines 15-24).
 
-    ``FittedQ(hp)`` seeds everything with ``hp.seed`` (:func:`seed_everything`)
-    and builds Q with Glorot-uniform weights and Q̂ = Q. Each :meth:`fit` trains
+    ``FittedQ(hp)`` seeds everything with ``hp.seed`` (:func:`seed_everything`,
+    which reseeds the global ``random``/``numpy``/``torch`` generators; build the
+    agent before seeding an environment) and builds Q with Glorot-uniform
+    weights and Q̂ = Q. Dropout masks come from the global torch generator,
+    mini-batch order from a private one. Each :meth:`fit` trains
     Q on the whole replay buffer D; :meth:`q_values` gives Q(s, ·) for action
     selection. ``histories`` keeps the :class:`FitHistory` of every fit.
     """
