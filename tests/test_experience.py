@@ -245,3 +245,47 @@ def test_bright_wrapped_data_is_reported_as_centered_since_the_wrap_did_not_chan
     loaded = load_2016_layout(path)
     assert loaded.pixel_scaling == "centered"
     assert loaded.equals(data)
+
+
+def replace_episode_file(directory, index, **arrays):
+    """Rewrite one episode file and its manifest sha256, as another tool might."""
+    import hashlib
+
+    name = f"episode_{index:03d}.npz"
+    np.savez(directory / name, **arrays)
+    manifest = json.loads((directory / "manifest.json").read_text())
+    digest = hashlib.sha256((directory / name).read_bytes()).hexdigest()
+    manifest["episodes"][index]["sha256"] = digest
+    (directory / "manifest.json").write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize(
+    ("arrays", "message"),
+    [
+        ({"frames": np.zeros((5, 64, 64), np.uint8), "actions": [0] * 4}, "'rewards' is missing"),
+        (
+            {
+                "frames": np.zeros((5, 64, 64), np.uint8),
+                "actions": [0] * 4,
+                "rewards": [0, np.nan, 0, 0],
+            },
+            r"episode_001\.npz: rewards\[1\]",
+        ),
+        (
+            {"frames": np.zeros((4, 64, 64), np.uint8), "actions": [0] * 3, "rewards": [0.0] * 3},
+            r"episode_001\.npz: holds 3 steps but the manifest says 4",
+        ),
+    ],
+)
+def test_kit_loader_names_the_bad_file(tmp_path, arrays, message):
+    write_experience(make_set(), tmp_path / "exp", generator="test")
+    replace_episode_file(tmp_path / "exp", 1, **arrays)
+    with pytest.raises(ExperienceFormatError, match=message):
+        load_experience(tmp_path / "exp")
+
+
+def test_kit_loader_reports_a_missing_episode_file(tmp_path):
+    write_experience(make_set(), tmp_path / "exp", generator="test")
+    (tmp_path / "exp" / "episode_000.npz").unlink()
+    with pytest.raises(ExperienceFormatError, match=r"episode_000\.npz: listed in .* but missing"):
+        load_experience(tmp_path / "exp")
