@@ -120,7 +120,9 @@ class Arena:
                 f"{c.width:.3f} x {c.length:.3f} m surface; use less than half the width"
             )
         self.outer = Box(0.0, 0.0, c.width, c.length)
-        self.island = Box(c.lane_width, c.lane_width, c.width - c.lane_width, c.length - c.lane_width)
+        self.island = Box(
+            c.lane_width, c.lane_width, c.width - c.lane_width, c.length - c.lane_width
+        )
         self.radius = c.lane_width / 2
         self._straights = (self.island.x1 - self.island.x0, self.island.y1 - self.island.y0)
         self.lap_length = 2 * sum(self._straights) + 2 * math.pi * self.radius
@@ -253,7 +255,9 @@ class Arena:
         a = math.radians(c.angled_marker_angle_deg)
         along = ds * math.cos(a) - (d - d_c) * math.sin(a)
         across = ds * math.sin(a) + (d - d_c) * math.cos(a)
-        dash = (np.abs(along) <= c.angled_marker_length / 2) & (np.abs(across) <= c.angled_marker_width / 2)
+        dash = (np.abs(along) <= c.angled_marker_length / 2) & (
+            np.abs(across) <= c.angled_marker_width / 2
+        )
         labels[on_lane & dash] = BLACK
         # Marker lines across the lane, on the straights only (where "across" is clear).
         straight = on_lane & self._straight_mask(x, y)

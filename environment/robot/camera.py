@@ -85,7 +85,9 @@ class Camera:
         self._t_floor = t_floor
         self._floor_ok = down & (t_floor * horiz < c.max_distance * 0.999)
         self._walls = arena.wall_segments()
-        normals = np.stack([self._walls[:, 3] - self._walls[:, 1], self._walls[:, 0] - self._walls[:, 2]], 1)
+        normals = np.stack(
+            [self._walls[:, 3] - self._walls[:, 1], self._walls[:, 0] - self._walls[:, 2]], 1
+        )
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
         light = np.array([0.6, 0.8])
         self._wall_shade = (0.8 + 0.2 * np.abs(normals @ light)).astype(np.float32)

@@ -12,7 +12,7 @@
 step), ``bumper`` (pressed at any frame of the step), ``collided`` (a wall cut
 the motion short), ``pose`` (x, y, heading), ``reward_parts`` (``markers``,
 ``bumper``, ``reverse``), ``track_s`` (arc length along the centreline) and
-``frame`` (loop iterations since construction).
+``frame`` (loop iterations since the reset).
 
 ``jpeg_quality`` passes each frame through the JPEG round trip the real video
 path applies (robot encodes, server decodes); ``None`` (default) skips it.
@@ -52,12 +52,16 @@ class RobotTrackEnv(gym.Env):
         config = config or SimConfig()
         if isinstance(rewards, str):
             if rewards not in REWARD_PRESETS:
-                raise ValueError(f"rewards={rewards!r} is not a preset; use one of {sorted(REWARD_PRESETS)}")
+                raise ValueError(
+                    f"rewards={rewards!r} is not a preset; use one of {sorted(REWARD_PRESETS)}"
+                )
             rewards = REWARD_PRESETS[rewards]
         if rewards is not None:
             config = SimConfig(**{**config.__dict__, "rewards": rewards})
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode={render_mode!r}; RobotTrack-v0 supports None or 'rgb_array'")
+            raise ValueError(
+                f"render_mode={render_mode!r}; RobotTrack-v0 supports None or 'rgb_array'"
+            )
         if max_episode_steps < 1:
             raise ValueError(f"max_episode_steps={max_episode_steps} must be at least 1")
         self.sim = RobotSim(config)
@@ -90,7 +94,7 @@ class RobotTrackEnv(gym.Env):
             "pose": pose,
             "reward_parts": dict(parts),
             "track_s": float(s),
-            "frame": self.sim.frame_count,
+            "frame": self._t * self.sim.config.frames_per_step,
             "t": self._t,
         }
 
@@ -111,7 +115,13 @@ class RobotTrackEnv(gym.Env):
         self._t += 1
         truncated = self._t >= self.max_episode_steps
         obs = self._observe()
-        return obs, result.reward, False, truncated, self._info(result.parts, result.bumper, result.collided)
+        return (
+            obs,
+            result.reward,
+            False,
+            truncated,
+            self._info(result.parts, result.bumper, result.collided),
+        )
 
     def render(self):
         if self.render_mode == "rgb_array":

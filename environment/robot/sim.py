@@ -75,7 +75,9 @@ class RobotSim:
         """Seconds per loop iteration (one camera frame)."""
         return 1.0 / self.config.camera.fps
 
-    def start_pose(self, rng: np.random.Generator, random_start: bool) -> tuple[float, float, float]:
+    def start_pose(
+        self, rng: np.random.Generator, random_start: bool
+    ) -> tuple[float, float, float]:
         """Default start pose, or a random one on the lane (random arc length,
         lateral offset and heading) that does not touch a wall."""
         if not random_start:
@@ -88,7 +90,9 @@ class RobotSim:
             heading = rng.uniform(-math.pi, math.pi)
             if not self.arena.polygon_hits_wall(self.robot.body_corners(x, y, heading, 0.01)):
                 return x, y, heading
-        raise RuntimeError("found no free start pose in 1000 tries; is the lane narrower than the robot?")
+        raise RuntimeError(
+            "found no free start pose in 1000 tries; is the lane narrower than the robot?"
+        )
 
     def reset(self, rng: np.random.Generator, random_start: bool = False) -> None:
         """Place the robot at its start pose and clear the reward machine."""
@@ -115,7 +119,9 @@ class RobotSim:
         ``on_frame(sim)`` is called after each iteration (the robot process
         uses it to publish every frame in real-time mode)."""
         if not 0 <= int(action) < len(ACTIONS):
-            raise ValueError(f"action {action!r} is not one of 0..{len(ACTIONS) - 1} ({', '.join(ACTIONS)})")
+            raise ValueError(
+                f"action {action!r} is not one of 0..{len(ACTIONS) - 1} ({', '.join(ACTIONS)})"
+            )
         action = int(action)
         collided = bumper = False
         for _ in range(self.config.frames_per_step):
