@@ -241,7 +241,7 @@ class Arena:
         """Rasterise the floor markings into class labels (Section 6.4)."""
         c = self.config
         t = c.texel
-        h, w = int(round(c.length / t)), int(round(c.width / t))
+        h, w = round(c.length / t), round(c.width / t)
         ys, xs = np.mgrid[0:h, 0:w]
         x, y = (xs + 0.5) * t, (ys + 0.5) * t
         s, d = self.track_coordinates(x, y)

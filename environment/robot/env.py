@@ -21,7 +21,7 @@ path applies (robot encodes, server decodes); ``None`` (default) skips it.
 from __future__ import annotations
 
 import io
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -38,7 +38,7 @@ from environment.robot.sim import RobotSim, SimConfig
 class RobotTrackEnv(gym.Env):
     """Gymnasium environment of the simulated robot testbed (Chapter 6)."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 6}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 6}
 
     def __init__(
         self,
