@@ -58,12 +58,12 @@ def test_black_stripes_do_not_disturb_the_machine():
 
 
 def test_bumper_and_reverse_parts_and_modes():
-    m = RewardMachine()
+    m = RewardMachine(RewardConfig(bumper_mode="while_pressed"))
     feed(m, [WHITE, WHITE], bumper=True)
     assert m.end_step(True) == {"markers": 0.0, "bumper": -2.0, "reverse": -1.0}
     feed(m, [WHITE], bumper=True)  # still pressed: paid again while pressed
     assert m.end_step(False)["bumper"] == -2.0
-    edge = RewardMachine(RewardConfig(bumper_mode="on_press"))
+    edge = RewardMachine()  # the default pays once per press
     feed(edge, [WHITE], bumper=True)
     assert edge.end_step(False)["bumper"] == -2.0
     feed(edge, [WHITE], bumper=True)  # held: no new press
@@ -117,15 +117,17 @@ def test_driving_into_a_wall_presses_the_bumper_and_never_passes_through():
     a = Arena()
     x, _, _ = a.centreline_pose(0.3)
     sim = _sim_at(x, 0.18, -math.pi / 2)  # lower straight, facing the outer wall y = 0
-    pressed = []
+    pressed, paid = [], []
     for _ in range(30):
         result = sim.step(FORWARD)
         pressed.append(result.bumper)
-        assert result.parts["bumper"] == (-2.0 if result.bumper else 0.0)
+        paid.append(result.parts["bumper"])
         corners = sim.robot.body_corners(*sim.pose())
         assert not a.polygon_hits_wall(corners)
         assert min(cy for _, cy in corners) >= 0.0
     assert pressed[-1] and sum(pressed) > 20
+    first = pressed.index(True)
+    assert paid[first] == -2.0 and sum(paid) == -2.0  # one press, held: paid once (on_press)
     assert sim.pose()[1] == pytest.approx(RobotConfig().length / 2, abs=0.01)
 
 

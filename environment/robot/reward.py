@@ -22,11 +22,15 @@ The machine (:class:`RewardMachine`), as the kit implements it:
   Without expiry the pattern Y R . . . Y R would score -0.1 between pairs and a
   reversed lap R Y . . . R Y would score +5 between pairs: the direction signal
   would cancel.
-* Bumper: ``bumper`` is paid for every time step during which the bumper was
-  pressed at any frame (``bumper_mode="while_pressed"``, the default: a polling
-  client reading the touch sensor at each step sees it pressed for as long as
-  the robot pushes against the wall), or once per press
-  (``bumper_mode="on_press"``: only steps in which a press began).
+* Bumper: ``bumper`` is paid once per press, in the time step in which the
+  bumper goes down (``bumper_mode="on_press"``, the default: the thesis says
+  "when triggered", an event), or for every time step during which the bumper
+  was pressed at any frame (``bumper_mode="while_pressed"``: what a client
+  polling the touch sensor's state at each step would pay while the robot
+  keeps pushing against a wall). With random actions the robot spends about a
+  quarter of its steps pressed against a wall, so the choice matters: over a
+  5000-step random episode the average reward per step is about -0.38 with
+  "on_press" and -0.73 with "while_pressed" (thesis episode 1: -0.476).
 * Reverse: ``reverse`` is paid for every time step whose action is
   "backward".
 
@@ -56,8 +60,8 @@ class RewardConfig:
     """Reward when the front bumper is triggered: -2."""
     reverse: float = -1.0
     """Reward per time step spent driving in reverse: -1."""
-    bumper_mode: str = "while_pressed"
-    """"while_pressed" (every step with the bumper down) or "on_press" (press edges)."""
+    bumper_mode: str = "on_press"
+    """"on_press" (once per press, default) or "while_pressed" (every step with the bumper down)."""
     marker_memory_frames: int = 30
     """Frames (at 30 fps) after which the machine forgets the last marker seen."""
 
