@@ -83,7 +83,9 @@ def decode_frame(message: bytes) -> Frame:
             raise WireError(f"video message of {len(message)} bytes is too short for its header")
         (n,) = struct.unpack("<I", message[4:8])
         if 8 + n > len(message):
-            raise WireError(f"video header announces {n} bytes but the message holds {len(message) - 8}")
+            raise WireError(
+                f"video header announces {n} bytes but the message holds {len(message) - 8}"
+            )
         try:
             header = json.loads(message[8 : 8 + n].decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -99,7 +101,7 @@ def decode_frame(message: bytes) -> Frame:
     try:
         image = Image.open(io.BytesIO(jpeg))
         gray = np.asarray(image.convert("L"))
-    except Exception as exc:  # Pillow raises several types for corrupt data
+    except (OSError, ValueError, SyntaxError) as exc:  # Pillow's errors for corrupt data
         raise WireError(f"video payload is not a decodable JPEG: {exc}") from None
     return Frame(
         gray=gray,

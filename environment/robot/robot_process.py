@@ -100,7 +100,9 @@ class SimulatedRobotProcess:
             "width": self.sim.config.camera.size,
             "height": self.sim.config.camera.size,
         }
-        self.last_message = encode_frame(header, encode_jpeg(self.sim.render_rgb(), self.args.jpeg_quality))
+        self.last_message = encode_frame(
+            header, encode_jpeg(self.sim.render_rgb(), self.args.jpeg_quality)
+        )
         self.pub.send(self.last_message)
 
     def wait_reply(self) -> dict:
@@ -125,7 +127,7 @@ class SimulatedRobotProcess:
         action, reward, info = None, None, {}
         while True:
             self.publish()
-            if self.args.silent_after is not None and self.t >= self.args.silent_after:
+            if self.args.silent_after is not None and self.t > self.args.silent_after:
                 self.log(f"going silent after {self.t} steps (--silent-after)")
                 while os.getppid() == self.parent:
                     time.sleep(0.1)
@@ -152,7 +154,9 @@ class SimulatedRobotProcess:
                 return EXIT_PROTOCOL
             action = int(reply["action"])
             if self.args.realtime or self.args.publish_all_frames:
-                on_frame = self._paced_publish if self.args.realtime else (lambda sim: self.publish())
+                on_frame = (
+                    self._paced_publish if self.args.realtime else (lambda sim: self.publish())
+                )
                 self._next_frame_at = time.monotonic()
                 result = self.sim.step(action, on_frame=on_frame)
             else:
@@ -188,18 +192,34 @@ class SimulatedRobotProcess:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description="The simulated robot of Chapter 6, speaking the ZeroMQ protocol.")
-    p.add_argument("--frames", default=DEFAULT_FRAME_ADDRESS, help="server SUB address to publish frames to")
-    p.add_argument("--steps", default=DEFAULT_STEP_ADDRESS, help="server REP address to send steps to")
+    p = argparse.ArgumentParser(
+        description="The simulated robot of Chapter 6, speaking the ZeroMQ protocol."
+    )
+    p.add_argument(
+        "--frames", default=DEFAULT_FRAME_ADDRESS, help="server SUB address to publish frames to"
+    )
+    p.add_argument(
+        "--steps", default=DEFAULT_STEP_ADDRESS, help="server REP address to send steps to"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the start pose and motion noise")
     p.add_argument("--random-start", action="store_true", help="random start pose (seeded)")
-    p.add_argument("--rewards", choices=sorted(REWARD_PRESETS), default="thesis", help="reward constants")
-    p.add_argument("--realtime", action="store_true", help="pace the loop at 30 fps, publish every frame")
-    p.add_argument("--publish-all-frames", action="store_true", help="render every frame in accelerated time")
+    p.add_argument(
+        "--rewards", choices=sorted(REWARD_PRESETS), default="thesis", help="reward constants"
+    )
+    p.add_argument(
+        "--realtime", action="store_true", help="pace the loop at 30 fps, publish every frame"
+    )
+    p.add_argument(
+        "--publish-all-frames", action="store_true", help="render every frame in accelerated time"
+    )
     p.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality of the video frames")
     p.add_argument("--server-timeout", type=float, default=10.0, help="seconds to wait for a reply")
-    p.add_argument("--republish", type=float, default=0.05, help="resend the newest frame this often, s")
-    p.add_argument("--silent-after", type=int, default=None, help="testing: stop talking after N steps")
+    p.add_argument(
+        "--republish", type=float, default=0.05, help="resend the newest frame this often, s"
+    )
+    p.add_argument(
+        "--silent-after", type=int, default=None, help="testing: go silent after reporting N steps"
+    )
     return p.parse_args(argv)
 
 
