@@ -127,3 +127,33 @@ class RobotTrackEnv(gym.Env):
         if self.render_mode == "rgb_array":
             return self._rgb if self._rgb is not None else self.sim.render_rgb()
         return None
+
+
+def random_episode(
+    n_steps: int = 5000, seed: int = 0, rewards: RewardConfig | str | None = None
+) -> dict[str, Any]:
+    """One episode of uniformly random actions (epsilon = 1, as in Chapter 8's
+    first episode, Table 8.4): average and total reward, the total of each
+    reward part, action counts and the fraction of steps with the bumper down."""
+    env = RobotTrackEnv(rewards=rewards, max_episode_steps=n_steps)
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    parts = {"markers": 0.0, "bumper": 0.0, "reverse": 0.0}
+    counts = np.zeros(len(ACTIONS), dtype=np.int64)
+    total, pressed, truncated = 0.0, 0, False
+    while not truncated:
+        action = int(env.action_space.sample())
+        _, reward, _, truncated, info = env.step(action)
+        counts[action] += 1
+        total += reward
+        pressed += info["bumper"]
+        for key in parts:
+            parts[key] += info["reward_parts"][key]
+    return {
+        "steps": n_steps,
+        "average_reward": total / n_steps,
+        "total_reward": total,
+        "parts": parts,
+        "action_counts": dict(zip(ACTIONS, counts.tolist(), strict=True)),
+        "bumper_step_fraction": pressed / n_steps,
+    }
