@@ -13,7 +13,7 @@ from environment.robot.camera import to_grayscale
 from environment.robot.env import RobotTrackEnv
 from environment.robot.reward import CLIENT_2016_REWARDS, RewardConfig, RewardMachine
 from environment.robot.robot import ACTIONS, RobotConfig, wheel_speeds
-from environment.robot.sim import RobotSim
+from environment.robot.sim import RobotSim, centreline_action
 
 FORWARD, BACKWARD, LEFT, RIGHT = range(4)
 
@@ -157,9 +157,7 @@ def _drive_a_lap(direction: int, seed: int = 0):
         if prev is not None:
             progress += (s - prev + lap / 2) % lap - lap / 2
         prev = s
-        tx, ty, _ = sim.arena.centreline_pose(s + direction * 0.2)
-        err = (math.atan2(ty - st.y, tx - st.x) - st.heading + math.pi) % (2 * math.pi) - math.pi
-        result = sim.step(FORWARD if abs(err) < 0.3 else (LEFT if err > 0 else RIGHT))
+        result = sim.step(centreline_action(sim, direction))
         total += result.reward
         parts.append(result.parts)
         if abs(progress) >= lap:

@@ -148,3 +148,20 @@ class RobotSim:
     def pose(self) -> np.ndarray:
         """The robot's pose ``(x, y, heading)`` in metres and radians."""
         return self.robot.state.pose
+
+
+def centreline_action(
+    sim: RobotSim, direction: int = +1, lookahead: float = 0.2, tolerance: float = 0.3
+) -> int:
+    """A scripted driver (not a learned policy): steer towards the centreline point
+    ``lookahead`` metres ahead (``direction`` +1: the correct, counter-clockwise
+    way; -1: the reverse way) using the true pose; "forward" when the heading
+    error is below ``tolerance`` radians, else "left" or "right". Used by the
+    tests' scripted laps and the figures' example path (Figure 6.1b)."""
+    st = sim.robot.state
+    s = float(sim.arena.track_coordinates(st.x, st.y)[0])
+    tx, ty, _ = sim.arena.centreline_pose(s + direction * lookahead)
+    err = (math.atan2(ty - st.y, tx - st.x) - st.heading + math.pi) % (2 * math.pi) - math.pi
+    if abs(err) < tolerance:
+        return ACTIONS.index("forward")
+    return ACTIONS.index("left") if err > 0 else ACTIONS.index("right")
