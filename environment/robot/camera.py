@@ -82,8 +82,12 @@ class Camera:
         t_floor[down] = c.height / -self._up[down]
         horiz = np.hypot(self._fwd, self._left)
         t_floor = np.minimum(t_floor, c.max_distance / horiz)
-        self._t_floor = t_floor
         self._floor_ok = down & (t_floor * horiz < c.max_distance * 0.999)
+        # float32 halves the memory traffic of the per-frame ray casting.
+        self._fwd, self._left, self._up = (
+            a.astype(np.float32) for a in (self._fwd, self._left, self._up)
+        )
+        self._t_floor = t_floor.astype(np.float32)
         self._walls = arena.wall_segments()
         normals = np.stack(
             [self._walls[:, 3] - self._walls[:, 1], self._walls[:, 0] - self._walls[:, 2]], 1
@@ -106,24 +110,32 @@ class Camera:
         ch, sh = math.cos(heading), math.sin(heading)
         dx = self._fwd * ch - self._left * sh
         dy = self._fwd * sh + self._left * ch
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv_dx, inv_dy = 1.0 / dx, 1.0 / dy
         t_best = self._t_floor.copy()
         wall_id = np.full(t_best.shape, -1, dtype=np.int64)
+        z_lo, z_hi = -c.height, self.arena.config.wall_height - c.height
         for k, (x0, y0, x1, y1) in enumerate(self._walls):
-            if x0 == x1:  # vertical face x = x0
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    t = (x0 - cx) / dx
-                along = cy + t * dy
-                lo, hi = min(y0, y1), max(y0, y1)
-            else:  # horizontal face y = y0
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    t = (y0 - cy) / dy
-                along = cx + t * dx
-                lo, hi = min(x0, x1), max(x0, x1)
-            z = c.height + t * self._up
-            hit = (t > 1e-9) & (t < t_best) & (along >= lo) & (along <= hi)
-            hit &= (z >= 0) & (z <= self.arena.config.wall_height)
-            t_best = np.where(hit, t, t_best)
-            wall_id = np.where(hit, k, wall_id)
+            with np.errstate(invalid="ignore"):
+                if x0 == x1:  # vertical face x = x0
+                    t = (x0 - cx) * inv_dx
+                    along = cy + t * dy
+                    lo, hi = min(y0, y1), max(y0, y1)
+                else:  # horizontal face y = y0
+                    t = (y0 - cy) * inv_dy
+                    along = cx + t * dx
+                    lo, hi = min(x0, x1), max(x0, x1)
+                z = t * self._up  # height of the hit relative to the lens
+                hit = (
+                    (t > 1e-9)
+                    & (t < t_best)
+                    & (along >= lo)
+                    & (along <= hi)
+                    & (z >= z_lo)
+                    & (z <= z_hi)
+                )
+            np.copyto(t_best, t, where=hit)
+            wall_id[hit] = k
         rgb = np.empty((t_best.size, 3), dtype=np.float32)
         floor = (wall_id < 0) & self._floor_ok
         fx = cx + t_best[floor] * dx[floor]
@@ -141,7 +153,8 @@ class Camera:
         rgb[walls] = WALL_RGB[None, :] * self._wall_shade[wall_id[walls], None]
         rgb[~(floor | walls)] = SKY_RGB
         s = c.supersample
-        img = rgb.reshape(c.size, s, c.size, s, 3).mean(axis=(1, 3))
+        blocks = rgb.reshape(c.size, s, c.size, s, 3)
+        img = sum(blocks[:, i, :, j] for i in range(s) for j in range(s)) * (1.0 / (s * s))
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
 
