@@ -22,7 +22,7 @@ one side are coupled through the floor, so the side moves at the mean of its
 two wheels' speeds; when they disagree (backward: front -80, rear -30) the
 wheels scrub, which the model represents by extra speed noise
 (``RobotConfig.scrub_noise`` per unit of disagreement). So "backward" drives in
-reverse at 55 % of forward speed and wanders more. Side speeds follow their
+reverse at 69 % (55/80) of forward speed and wanders more. Side speeds follow their
 targets with a first-order motor lag; body speed is the mean of the sides and
 the yaw rate their difference over the effective track width (track width
 times ``skid_factor``, the usual correction for skid steering). Each frame the
