@@ -248,3 +248,13 @@ def test_bad_action_and_preset_names_are_explained():
     with pytest.raises(ValueError, match="preset"):
         RobotTrackEnv(rewards="nonsense")
     assert RobotTrackEnv(rewards="client2016").sim.config.rewards == CLIENT_2016_REWARDS
+
+
+def test_random_episode_statistics_add_up():
+    from environment.robot.env import random_episode
+
+    stats = random_episode(n_steps=60, seed=0)
+    assert sum(stats["action_counts"].values()) == 60
+    assert stats["total_reward"] == pytest.approx(sum(stats["parts"].values()))
+    assert stats["parts"]["reverse"] == pytest.approx(-1.0 * stats["action_counts"]["backward"])
+    assert stats["average_reward"] == pytest.approx(stats["total_reward"] / 60)

@@ -151,3 +151,16 @@ def test_link_misuse_and_bad_messages_are_explained():
     with pytest.raises(WireError, match="JPEG"):
         decode_frame(encode_frame({"frame": 1}, b"not a jpeg"))
     assert issubclass(RobotProtocolError, RuntimeError)
+
+
+def _run_over_zeromq(seed: int, actions: list[int]) -> np.ndarray:
+    with RobotLink.bind(ANY, ANY) as link, SimulatedRobot(link, seed=seed) as robot:
+        data = link.collect(lambda s, t: actions[t], len(actions), timeout=20)
+        assert robot.wait(10) == 0
+    return data["s_prime"]
+
+
+def test_same_seed_same_frames_over_zeromq():
+    actions = [0, 0, 2, 0, 3, 1, 0, 0, 2, 2]
+    a, b = _run_over_zeromq(7, actions), _run_over_zeromq(7, actions)
+    np.testing.assert_array_equal(a, b)
