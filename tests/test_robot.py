@@ -13,7 +13,7 @@ from environment.robot.camera import to_grayscale
 from environment.robot.env import RobotTrackEnv
 from environment.robot.reward import CLIENT_2016_REWARDS, RewardConfig, RewardMachine
 from environment.robot.robot import ACTIONS, RobotConfig, wheel_speeds
-from environment.robot.sim import RobotSim, centreline_action
+from environment.robot.sim import RobotSim, SimConfig, centreline_action
 
 FORWARD, BACKWARD, LEFT, RIGHT = range(4)
 
@@ -258,3 +258,25 @@ def test_random_episode_statistics_add_up():
     assert stats["total_reward"] == pytest.approx(sum(stats["parts"].values()))
     assert stats["parts"]["reverse"] == pytest.approx(-1.0 * stats["action_counts"]["backward"])
     assert stats["average_reward"] == pytest.approx(stats["total_reward"] / 60)
+
+
+def test_a_robot_meeting_a_wall_at_an_angle_scrapes_along_it():
+    a = Arena()
+    sim = _sim_at(0.6, 0.18, -math.pi / 4)  # heading down-right into the outer wall y = 0
+    for _ in range(12):
+        sim.step(FORWARD)
+        assert not a.polygon_hits_wall(sim.robot.body_corners(*sim.pose()))
+    x_at_wall = sim.pose()[0]
+    for _ in range(6):
+        sim.step(FORWARD)
+    assert sim.robot.bumper_pressed()
+    assert sim.pose()[0] - x_at_wall > 0.03  # keeps moving along +x, against the wall
+    stuck = RobotSim(SimConfig(robot=RobotConfig(wall_slide=0.0)))
+    stuck.reset(np.random.default_rng(0))
+    stuck.robot.place(0.6, 0.18, -math.pi / 4)
+    for _ in range(12):
+        stuck.step(FORWARD)
+    x_stuck = stuck.pose()[0]
+    for _ in range(6):
+        stuck.step(FORWARD)
+    assert abs(stuck.pose()[0] - x_stuck) < 0.005

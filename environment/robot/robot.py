@@ -31,7 +31,9 @@ caller's generator, so one action does not always give one motion.
 
 Walls stop the body: a frame's motion that would overlap a wall is cut back by
 bisection to the largest collision-free fraction, so the robot can never pass
-through a wall. The bumper is a thin strip in front of the body; it is pressed
+through a wall; of the rest, the component along a wall is kept (times
+``wall_slide``) when that is collision-free, so a robot meeting a wall at an
+angle scrapes along it instead of sticking. The bumper is a thin strip in front of the body; it is pressed
 whenever that strip touches a wall.
 """
 
@@ -86,6 +88,9 @@ class RobotConfig:
     """Distance of the downward colour sensor ahead of the body centre."""
     collision_bisections: int = 7
     """Bisection steps when cutting back a motion that would hit a wall."""
+    wall_slide: float = 0.5
+    """Fraction of a blocked motion's remaining x or y component kept as sliding
+    along the (axis-aligned) wall; 0 makes a wall stop the robot dead."""
 
 
 @dataclass
@@ -183,6 +188,11 @@ class Robot:
             else:
                 lo = m
         self._move(lo, dx, dy, dtheta)
+        rest = (1.0 - lo) * c.wall_slide
+        if rest > 0:
+            for sx, sy in ((dx, 0.0), (0.0, dy)):  # slide along whichever wall allows it
+                if not self._blocked(rest, sx, sy, 0.0):
+                    self._move(rest, sx, sy, 0.0)
         return True
 
     def _blocked(self, f: float, dx: float, dy: float, dtheta: float) -> bool:
