@@ -96,7 +96,6 @@ class Camera:
         light = np.array([0.6, 0.8])
         self._wall_shade = (0.8 + 0.2 * np.abs(normals @ light)).astype(np.float32)
         self._texture = arena.texture.astype(np.float32)
-        self._n = n
 
     def camera_pose(self, x: float, y: float, heading: float) -> tuple[float, float]:
         """World position of the lens for a robot pose."""

@@ -20,6 +20,7 @@ path applies (robot encodes, server decodes); ``None`` (default) skips it.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 from typing import Any, ClassVar
 
@@ -57,7 +58,7 @@ class RobotTrackEnv(gym.Env):
                 )
             rewards = REWARD_PRESETS[rewards]
         if rewards is not None:
-            config = SimConfig(**{**config.__dict__, "rewards": rewards})
+            config = dataclasses.replace(config, rewards=rewards)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(
                 f"render_mode={render_mode!r}; RobotTrack-v0 supports None or 'rgb_array'"

@@ -29,8 +29,8 @@ The machine (:class:`RewardMachine`), as the kit implements it:
   polling the touch sensor's state at each step would pay while the robot
   keeps pushing against a wall). With random actions the robot spends about a
   quarter of its steps pressed against a wall, so the choice matters: over a
-  5000-step random episode the average reward per step is about -0.38 with
-  "on_press" and -0.73 with "while_pressed" (thesis episode 1: -0.476).
+  5000-step random episode the average reward per step is about -0.40 with
+  "on_press" and -0.78 with "while_pressed" (thesis episode 1: -0.476).
 * Reverse: ``reverse`` is paid for every time step whose action is
   "backward".
 
