@@ -70,8 +70,9 @@ class ArenaConfig:
     lane_width: float = 0.36
     """Distance between the inner and outer walls (not in the thesis; a lane a
     little wider than the robot's diagonal so that it can spin in place)."""
-    wall_height: float = 0.10
-    """Height of the walls (not in the thesis)."""
+    wall_height: float = 0.15
+    """Height of the walls (not in the thesis; higher than the camera, so the
+    robot never sees over them)."""
     middle_stripe_width: float = 0.05
     """Width of the thick black middle stripe along the centreline."""
     thin_stripe_width: float = 0.012

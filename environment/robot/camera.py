@@ -9,9 +9,10 @@ the robot, tilted down, rendering by ray casting:
 
 * each pixel's ray has a fixed direction in the robot's frame; it either
   meets the floor (sampled from the arena's floor raster: stripes, angled
-  markers, yellow and red lines), or a wall face first (flat wood colour,
-  shaded by the face's orientation), or passes over the walls and meets the
-  room beyond (dark gray);
+  markers, yellow and red lines), or a wall face first (wood colour, shaded
+  by the face's orientation and darker towards the floor), or passes over the
+  walls and meets the room beyond (dark gray; with the default geometry the
+  lens is below the wall tops, so this does not happen);
 * the field of view is the Pi camera v1's 54 x 41 degrees squeezed into a
   square 64 x 64 image, as a plain resize of its 4:3 picture would do;
 * rays are cast at ``supersample`` x ``supersample`` per pixel and averaged,
@@ -47,8 +48,8 @@ class CameraConfig:
     """Horizontal field of view (Raspberry Pi camera v1)."""
     vertical_fov_deg: float = 41.0
     """Vertical field of view (Raspberry Pi camera v1)."""
-    height: float = 0.16
-    """Height of the lens above the floor."""
+    height: float = 0.12
+    """Height of the lens above the floor (below the wall tops)."""
     forward_offset: float = 0.08
     """Distance of the lens ahead of the body centre."""
     pitch_deg: float = 25.0
@@ -149,7 +150,10 @@ class Camera:
         colours[~inside] = PALETTE[OUTSIDE]
         rgb[floor] = colours
         walls = wall_id >= 0
-        rgb[walls] = WALL_RGB[None, :] * self._wall_shade[wall_id[walls], None]
+        # Faces shaded by orientation, and darker towards the floor (a cue to distance).
+        z = (c.height + t_best[walls] * self._up[walls]) / self.arena.config.wall_height
+        shade = self._wall_shade[wall_id[walls]] * (0.8 + 0.2 * np.clip(z, 0, 1))
+        rgb[walls] = WALL_RGB[None, :] * shade[:, None]
         rgb[~(floor | walls)] = SKY_RGB
         s = c.supersample
         blocks = rgb.reshape(c.size, s, c.size, s, 3)
