@@ -5,17 +5,19 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+import zmq
 
 from environment.robot.camera import to_grayscale
 from environment.robot.link import RobotLink, RobotProtocolError, RobotSilentError, SimulatedRobot
 from environment.robot.protocol import decode_frame, encode_frame, encode_jpeg
 from environment.robot.sim import RobotSim
-from environment.wire import WireError
+from environment.wire import WireError, decode, encode
 
 ANY = "tcp://127.0.0.1:*"
 ROOT = Path(__file__).resolve().parents[1]
@@ -164,3 +166,53 @@ def test_same_seed_same_frames_over_zeromq():
     actions = [0, 0, 2, 0, 3, 1, 0, 0, 2, 2]
     a, b = _run_over_zeromq(7, actions), _run_over_zeromq(7, actions)
     np.testing.assert_array_equal(a, b)
+
+
+def _minimal_robot_step(link: RobotLink, header: dict):
+    """A hand-written robot side: a REQ socket sending one step message."""
+    ctx = zmq.Context.instance()
+    req = ctx.socket(zmq.REQ)
+    req.setsockopt(zmq.LINGER, 0)
+    req.connect(link.step_address)
+    req.send_multipart(encode({"type": "step", "protocol": 1, **header}))
+    return req
+
+
+def test_a_step_without_its_frame_is_reported():
+    with RobotLink.bind(ANY, ANY) as link:
+        req = _minimal_robot_step(link, {"step": 0, "frame": 5, "action": None, "reward": None})
+        try:
+            with pytest.raises(RobotSilentError, match="naming frame 5, but no frame"):
+                link.next_step(timeout=0.5)
+        finally:
+            req.close(0)
+
+
+def test_a_minimal_robot_sending_bare_jpegs_is_understood():
+    stop = threading.Event()
+    with RobotLink.bind(ANY, ANY) as link:
+
+        def publish():
+            pub = zmq.Context.instance().socket(zmq.PUB)
+            pub.setsockopt(zmq.LINGER, 0)
+            pub.connect(link.frame_address)
+            jpeg = encode_jpeg(np.full((64, 64, 3), 90, np.uint8))
+            while not stop.is_set():
+                pub.send(jpeg)
+                time.sleep(0.02)
+            pub.close(0)
+
+        thread = threading.Thread(target=publish, daemon=True)
+        thread.start()
+        req = _minimal_robot_step(link, {"step": 3, "frame": -1, "action": 1, "reward": -1.0})
+        try:
+            s_prime, a, r, info = link.next_step(timeout=5)
+            assert (a, r, info["t"], info["frame"]) == (1, -1.0, 3, -1)
+            assert abs(int(s_prime.mean()) - 90) <= 2
+            link.send_action(3)
+            assert req.poll(5000)
+            assert decode(req.recv_multipart())[0] == {"type": "action", "step": 3, "action": 3}
+        finally:
+            stop.set()
+            thread.join(2)
+            req.close(0)

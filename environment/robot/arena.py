@@ -44,7 +44,7 @@ LABELS = {WHITE: "white", BLACK: "black", YELLOW: "yellow", RED: "red", OUTSIDE:
 
 # RGB of each floor class, and of walls and the room beyond them. Chosen so that
 # every class stays distinct after the server's grayscale conversion
-# (BT.601 luma: white 234, black 30, yellow 191, red 81, wall 125, room 70).
+# (BT.601 luma: white 234, black 30, yellow 191, red 81, walls 80-125 as shaded, room 70).
 PALETTE = np.array(
     [
         (235, 235, 228),  # white surface

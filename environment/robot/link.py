@@ -321,6 +321,8 @@ class SimulatedRobot:
     The child asks the kernel for SIGTERM when this process dies
     (``PR_SET_PDEATHSIG``) and polls its parent pid; :meth:`close` (also run on
     context exit and at interpreter exit) terminates and, if needed, kills it.
+    Linux sends PDEATHSIG when the *thread* that started the child exits, so
+    start it from a thread that outlives it (a notebook cell's main thread does).
     Extra keyword arguments become command-line options of the robot process
     (``realtime=True`` -> ``--realtime``, ``silent_after=10`` ->
     ``--silent-after 10``)."""
