@@ -1,0 +1,46 @@
+"""Built-in driver steering from the true car state (Section 7.2).
+
+Like the TORCS robot the thesis used to capture its CNN training images, this
+driver knows where the car is: it follows the centreline by pure pursuit
+(steer towards the centreline point ``lookahead`` metres ahead) and holds a
+target speed. It works on a whole :class:`RaceBatch` at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from environment.race.simulator import KMH, RaceBatch
+
+
+@dataclass(frozen=True)
+class PurePursuitDriver:
+    """Pure-pursuit centreline follower (the built-in robot of Section 7.2)."""
+
+    lookahead: float = 5.0
+    """Distance ahead along the centreline of the point steered at, in metres."""
+    target_speed_kmh: float = 12.0
+    """Speed the driver asks for, in km/h (above the 10 km/h governor: full throttle)."""
+    speed_gain: float = 0.5
+    """Acceleration per km/h below the target speed."""
+
+    def act(self, batch: RaceBatch) -> np.ndarray:
+        """(N, 2) actions (steering, acceleration) for every car of ``batch``."""
+        steer = np.empty(batch.num_cars)
+        s = batch.signals()["arc_length"]
+        for k, track in enumerate(batch.tracks):
+            g = batch._groups[k]
+            target, _ = track.point_at(s[g] + self.lookahead)
+            rel = target - batch.pose[g, :2]
+            h = batch.pose[g, 2]
+            fwd = rel[:, 0] * np.cos(h) + rel[:, 1] * np.sin(h)
+            left = -rel[:, 0] * np.sin(h) + rel[:, 1] * np.cos(h)
+            alpha = np.arctan2(left, fwd)
+            dist = np.hypot(fwd, left)
+            delta = np.arctan2(2 * batch.config.car.wheelbase * np.sin(alpha), dist)
+            steer[g] = delta / np.radians(batch.config.car.max_steer_deg)
+        speed = np.abs(batch.speed) * KMH
+        accel = np.clip(self.speed_gain * (self.target_speed_kmh - speed), 0.0, 1.0)
+        return np.stack([np.clip(steer, -1.0, 1.0), accel], axis=1)

@@ -1,0 +1,559 @@
+"""Driver's-perspective camera for the pixel race simulator (Section 5.2, Figure 5.1).
+
+The renderer is batched: one call draws the view of N cars, each on its own
+track, with array operations only (torch on the CPU, headless).
+
+How a frame is made
+-------------------
+* **Ground.** Each track is baked once into a top-down texture (asphalt, edge
+  and centre lines, red/white kerbs on the inside of turns, gravel on the
+  outside, grass, a chequered starting line) with a mip pyramid. For every
+  pixel below the horizon the ground point it sees, in the car's frame, is
+  precomputed (a pinhole camera over a flat ground plane), and so is the mip
+  level that matches its footprint. A frame is then a rotation and translation
+  of those offsets by the car's pose and one gather from the texture.
+* **Walls.** Both track edges carry a wall. Each image column marches a ray
+  over a raster of distance-to-wall (sphere tracing); the hit distance gives
+  the rows the wall covers in that column and the arc length at the hit gives
+  its panel pattern.
+* **Sky.** Above the horizon a panorama (sky gradient, mountains, a few
+  buildings and towers as landmarks) is indexed by the column's world azimuth,
+  so it tells the heading.
+
+:meth:`Renderer.render` returns 8-bit luminance frames (the observation of
+Figure 5.1b) at ``size x size`` pixels, optionally supersampled; with
+``channels="rgb"`` it returns the colour view at full resolution
+(Figure 5.1a). The luminance of a texel is ``0.299 R + 0.587 G + 0.114 B``
+(ITU-R BT.601), and the 64x64 observation of the full view is its luminance
+averaged over 4x4 blocks -- :func:`downsample_luminance`.
+
+Mirror tracks (``Track.mirror_of``) also mirror their scenery, so the frame on
+track B at a mirrored pose is the left-right flip of the frame on track A.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import torch
+
+from environment.race.tracks import Track
+
+LUMA = np.array([0.299, 0.587, 0.114])
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Camera of the driver's view (Figure 5.1)."""
+
+    fov_deg: float = 80.0
+    """Horizontal (and vertical: square image) field of view in degrees."""
+    height: float = 1.0
+    """Eye height above the ground in metres."""
+    horizon: float = 0.4
+    """Row of the horizon as a fraction of the image height from the top."""
+    wall_height: float = 1.3
+    """Height of the walls in metres (above the eye, so walls hide what lies behind)."""
+    max_distance: float = 200.0
+    """Ray-march range in metres."""
+    march_steps: int = 40
+    """Sphere-tracing iterations per image column."""
+
+
+TEXEL = 0.1  # metres per texel at mip level 0
+FIELD = 0.2  # metres per cell of the distance-to-wall and arc-length rasters
+MIP_LEVELS = 8
+PANORAMA_WIDTH = 2048
+PANORAMA_ROWS = 256
+PANORAMA_TOP_DEG = 50.0
+MARGIN = 12.0  # metres of ground beyond the outermost wall
+
+
+# --------------------------------------------------------------------------- textures
+
+
+def _hash_noise(a: np.ndarray, b: np.ndarray, scale: float, seed: int) -> np.ndarray:
+    """Smooth value noise in [0, 1] from lattice hashes (deterministic, no RNG state)."""
+    ga, gb = a / scale, b / scale
+    ia, ib = np.floor(ga), np.floor(gb)
+    fa, fb = ga - ia, gb - ib
+    fa, fb = fa * fa * (3 - 2 * fa), fb * fb * (3 - 2 * fb)
+
+    def h(i, j):
+        v = np.sin(i * 127.1 + j * 311.7 + seed * 74.7) * 43758.5453
+        return v - np.floor(v)
+
+    return (
+        h(ia, ib) * (1 - fa) * (1 - fb)
+        + h(ia + 1, ib) * fa * (1 - fb)
+        + h(ia, ib + 1) * (1 - fa) * fb
+        + h(ia + 1, ib + 1) * fa * fb
+    )
+
+
+@dataclass
+class TrackRaster:
+    """Baked rasters of one track: ground texture pyramid, wall distance, arc length."""
+
+    x0: float
+    y0: float
+    nx: int
+    ny: int
+    rgb_levels: list  # level l: (ny_l, nx_l, 3) uint8
+    luma_levels: list  # level l: (ny_l, nx_l) uint8
+    wall_distance: np.ndarray  # (fny, fnx) float32, metres to the nearest wall (0 outside)
+    arc_length: np.ndarray  # (fny, fnx) float32, s of the nearest centreline point
+    panorama_rgb: np.ndarray  # (PANORAMA_ROWS, PANORAMA_WIDTH, 3) uint8
+
+
+def _nearest_coarse(track: Track, xs: np.ndarray, ys: np.ndarray):
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    idx = np.empty(len(pts), dtype=np.int64)
+    dist = np.empty(len(pts))
+    for start in range(0, len(pts), 4096):
+        chunk = pts[start : start + 4096]
+        d2 = ((chunk[:, None, :] - track.points[None, :, :]) ** 2).sum(-1)
+        idx[start : start + 4096] = d2.argmin(1)
+        dist[start : start + 4096] = np.sqrt(d2.min(1))
+    return idx.reshape(gy.shape), dist.reshape(gy.shape)
+
+
+def _fields(track: Track, x0: float, y0: float, nx: int, ny: int, cell: float):
+    """Signed lateral offset d, arc length s and point index on a raster.
+
+    Exact (projection on the centreline) within a few metres of the walls;
+    further out only ``|d|`` matters and it is left at a large value.
+    """
+    coarse_cell = 1.0
+    cnx, cny = int(np.ceil(nx * cell / coarse_cell)), int(np.ceil(ny * cell / coarse_cell))
+    cxs = x0 + (np.arange(cnx) + 0.5) * coarse_cell
+    cys = y0 + (np.arange(cny) + 0.5) * coarse_cell
+    cidx, cdist = _nearest_coarse(track, cxs, cys)
+    ci = np.minimum((np.arange(nx) * cell / coarse_cell).astype(int), cnx - 1)
+    cj = np.minimum((np.arange(ny) * cell / coarse_cell).astype(int), cny - 1)
+    idx = cidx[np.ix_(cj, ci)]
+    near = cdist[np.ix_(cj, ci)] < track.wall_offset + 3.0
+    d = np.full((ny, nx), 1e3)
+    s = np.zeros((ny, nx))
+    jj, ii = np.nonzero(near)
+    pts = np.stack([x0 + (ii + 0.5) * cell, y0 + (jj + 0.5) * cell], axis=1)
+    hint = idx[jj, ii]
+    for start in range(0, len(pts), 65536):
+        sl = slice(start, start + 65536)
+        s_c, d_c, i_c, _ = track.project(pts[sl], hint=hint[sl], window=4)
+        d[jj[sl], ii[sl]] = d_c
+        s[jj[sl], ii[sl]] = s_c
+        idx[jj[sl], ii[sl]] = i_c
+    gx, gy = np.meshgrid(x0 + (np.arange(nx) + 0.5) * cell, y0 + (np.arange(ny) + 0.5) * cell)
+    return d, s, idx, gx, gy
+
+
+def _ground_rgb(track: Track, d, s, idx, gx, gy) -> np.ndarray:
+    half = track.width / 2
+    ad = np.abs(d)
+    # Curvature smoothed over +-8 m tells a texel whether it lies in a turn.
+    kappa = track.curvature
+    k = int(8 / track.spacing)
+    kern = np.ones(2 * k + 1) / (2 * k + 1)
+    kappa = np.convolve(np.concatenate([kappa[-k:], kappa, kappa[:k]]), kern, mode="valid")
+    turn = kappa[idx]
+    in_turn = np.abs(turn) > 1 / 45
+    inside = np.sign(d) == np.sign(turn)
+    grass_noise = _hash_noise(gx, np.abs(gy), 3.0, 1) * 0.6 + _hash_noise(gx, np.abs(gy), 0.7, 2) * 0.4
+    rgb = np.empty(d.shape + (3,))
+    rgb[:] = np.array([70.0, 128.0, 48.0])
+    rgb *= (0.8 + 0.35 * grass_noise)[..., None]
+    # Gravel trap on the outside of turns, between kerb and wall.
+    gravel = in_turn & ~inside & (ad > half) & (ad < track.wall_offset)
+    gravel_noise = _hash_noise(s, ad, 0.4, 3)
+    rgb[gravel] = (np.array([196.0, 178.0, 128.0]) * (0.85 + 0.3 * gravel_noise[gravel])[:, None])
+    # Asphalt with faint wear noise in track coordinates (mirror symmetric).
+    road = ad <= half
+    asphalt_noise = _hash_noise(s, ad, 1.5, 4)
+    rgb[road] = np.array([92.0, 92.0, 98.0]) * (0.9 + 0.2 * asphalt_noise[road])[:, None]
+    # Edge lines and a dashed centre line.
+    edge = (ad > half - 0.45) & (ad <= half - 0.15)
+    rgb[edge] = 235.0
+    centre = (ad < 0.12) & (np.mod(s, 6.0) < 3.0)
+    rgb[centre] = np.array([230.0, 220.0, 150.0])
+    # Red/white kerbs on the inside of turns.
+    kerb = in_turn & inside & (ad > half) & (ad < half + 1.2)
+    red = np.mod(np.floor(s / 1.5), 2) == 0
+    rgb[kerb & red] = np.array([205.0, 35.0, 35.0])
+    rgb[kerb & ~red] = 240.0
+    # Chequered starting line across the road.
+    start = (np.minimum(s, track.length - s) < 0.9) & road
+    cheq = (np.floor((s + 0.9) / 0.6) + np.floor(ad / 0.6)) % 2 == 0
+    rgb[start & cheq] = 245.0
+    rgb[start & ~cheq] = 25.0
+    # Beyond the walls: darker grass.
+    rgb[ad > track.wall_offset] *= 0.7
+    return np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+
+
+def _panorama() -> np.ndarray:
+    """Sky, mountains and landmarks as a function of world azimuth (rows from horizon up).
+
+    Column k covers azimuths [k, k+1) * 2 pi / width, so the mirrored panorama
+    (azimuth -> -azimuth) is the column-reversed array.
+    """
+    phi = (np.arange(PANORAMA_WIDTH) + 0.5) / PANORAMA_WIDTH * 2 * np.pi
+    elev = (np.arange(PANORAMA_ROWS) + 0.5) / PANORAMA_ROWS * PANORAMA_TOP_DEG  # degrees
+    sky_h = np.array([205.0, 218.0, 235.0])
+    sky_z = np.array([95.0, 145.0, 215.0])
+    t = np.clip(elev / 35.0, 0, 1)[:, None, None]
+    img = (1 - t) * sky_h + t * sky_z
+    img = np.broadcast_to(img, (PANORAMA_ROWS, PANORAMA_WIDTH, 3)).copy()
+    # Distant mountains: a sum of sinusoids of azimuth.
+    ridge = 3.0 + 1.6 * np.sin(3 * phi + 0.4) + 1.0 * np.sin(7 * phi + 1.3) + 0.6 * np.sin(13 * phi)
+    ridge = np.maximum(ridge, 0.5)
+    img[elev[:, None] < ridge[None, :]] = np.array([88.0, 100.0, 122.0])
+    # Landmarks: (centre azimuth deg, half width deg, height deg, colour).
+    landmarks = [
+        (20.0, 1.2, 22.0, (40.0, 40.0, 48.0)),  # a dark tower
+        (75.0, 9.0, 9.0, (225.0, 225.0, 215.0)),  # a white grandstand
+        (150.0, 4.0, 14.0, (150.0, 60.0, 45.0)),  # a red brick building
+        (215.0, 0.6, 30.0, (30.0, 30.0, 30.0)),  # a thin mast
+        (265.0, 12.0, 6.0, (60.0, 90.0, 50.0)),  # a wooded hill
+        (320.0, 3.0, 17.0, (245.0, 245.0, 245.0)),  # a white block
+    ]
+    deg = np.degrees(np.mod(phi, 2 * np.pi))
+    for centre, half, height, colour in landmarks:
+        delta = np.abs((deg - centre + 180.0) % 360.0 - 180.0)
+        cols = delta < half
+        img[np.ix_(elev < height, cols)] = np.array(colour)
+    # Stripes of windows on the white block make it distinct from the grandstand.
+    delta = np.abs((deg - 320.0 + 180.0) % 360.0 - 180.0)
+    win = (delta < 2.6) & (np.mod(delta, 1.0) < 0.5)
+    rows = (elev < 16) & (np.mod(elev, 3.0) < 1.2)
+    img[np.ix_(rows, win)] = np.array([70.0, 80.0, 110.0])
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def _box2(a: np.ndarray) -> np.ndarray:
+    ny, nx = a.shape[:2]
+    a = a[: ny - ny % 2, : nx - nx % 2].astype(np.float32)
+    return (a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2]) / 4
+
+
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    """8-bit luminance (BT.601) of an RGB uint8 array (..., 3)."""
+    return np.clip(np.rint(rgb.astype(np.float64) @ LUMA), 0, 255).astype(np.uint8)
+
+
+def _extent(track: Track) -> tuple[float, float, int, int]:
+    """Grid origin and size in texels (a multiple of the coarsest mip level)."""
+    reach = track.wall_offset + MARGIN
+    lo = track.points.min(axis=0) - reach
+    hi = track.points.max(axis=0) + reach
+    block = TEXEL * 2 ** (MIP_LEVELS - 1)
+    nx, ny = (np.ceil((hi - lo) / block).astype(int) * 2 ** (MIP_LEVELS - 1)).tolist()
+    return float(lo[0]), float(lo[1]), nx, ny
+
+
+def _mirror_raster(r: TrackRaster) -> TrackRaster:
+    """The raster of the mirror-image track (y -> -y): every array flipped along y."""
+    return TrackRaster(
+        x0=r.x0,
+        y0=-(r.y0 + r.ny * TEXEL),
+        nx=r.nx,
+        ny=r.ny,
+        rgb_levels=[np.ascontiguousarray(a[::-1]) for a in r.rgb_levels],
+        luma_levels=[np.ascontiguousarray(a[::-1]) for a in r.luma_levels],
+        wall_distance=np.ascontiguousarray(r.wall_distance[::-1]),
+        arc_length=np.ascontiguousarray(r.arc_length[::-1]),
+        panorama_rgb=np.ascontiguousarray(r.panorama_rgb[:, ::-1]),
+    )
+
+
+def bake_track(track: Track) -> TrackRaster:
+    """Bake the rasters of one track (a second or two; cached per track name)."""
+    return _bake_cached(track.name, track)
+
+
+_BAKED: dict[str, tuple[Track, TrackRaster]] = {}
+
+
+def _bake_cached(name: str, track: Track) -> TrackRaster:
+    hit = _BAKED.get(name)
+    if hit is not None and hit[0] is track:
+        return hit[1]
+    if track.mirror_of is not None:
+        from environment.race.tracks import get_track
+
+        original = get_track(track.mirror_of)
+        if np.array_equal(original.points * np.array([1.0, -1.0]), track.points):
+            raster = _mirror_raster(bake_track(original))
+            _BAKED[name] = (track, raster)
+            return raster
+    x0, y0, nx, ny = _extent(track)
+    d, s, idx, gx, gy = _fields(track, x0, y0, nx, ny, TEXEL)
+    rgb = _ground_rgb(track, d, s, idx, gx, gy)
+    rgb_levels, luma_levels = [rgb], [luminance(rgb)]
+    for _ in range(1, MIP_LEVELS):
+        rgb_levels.append(np.rint(_box2(rgb_levels[-1])).astype(np.uint8))
+        luma_levels.append(np.rint(_box2(luma_levels[-1])).astype(np.uint8))
+    # Wall-distance and arc-length rasters at FIELD resolution, from the texel fields.
+    step = int(round(FIELD / TEXEL))
+    fd = d[step // 2 :: step, step // 2 :: step]
+    fs = s[step // 2 :: step, step // 2 :: step]
+    wall = np.clip(track.wall_offset - np.abs(fd), 0.0, None).astype(np.float32)
+    raster = TrackRaster(
+        x0=x0,
+        y0=y0,
+        nx=nx,
+        ny=ny,
+        rgb_levels=rgb_levels,
+        luma_levels=luma_levels,
+        wall_distance=wall,
+        arc_length=fs.astype(np.float32),
+        panorama_rgb=_panorama(),
+    )
+    _BAKED[name] = (track, raster)
+    return raster
+
+
+# --------------------------------------------------------------------------- camera rays
+
+
+@lru_cache(maxsize=None)
+def _camera_geometry(size: int, camera: CameraConfig):
+    """Per-pixel ground offsets, mip levels and per-column ray directions of a size x size view."""
+    f = (size / 2) / math.tan(math.radians(camera.fov_deg) / 2)
+    cy = camera.horizon * size
+    cols = (np.arange(size) + 0.5 - size / 2) / f  # image x / focal (right positive)
+    rows = np.arange(size) + 0.5
+    ground_rows = np.nonzero(rows > cy + 0.5)[0]
+    dv = rows[ground_rows] - cy
+    z = camera.height * f / dv  # forward depth of each ground row
+    fwd = np.repeat(z[:, None], size, axis=1)
+    left = -cols[None, :] * z[:, None]
+    lateral = z / f
+    longitudinal = z * z / (camera.height * f)
+    footprint = np.sqrt(lateral * np.maximum(longitudinal, lateral))
+    level = np.clip(np.floor(np.log2(np.maximum(footprint / TEXEL, 1.0))), 0, MIP_LEVELS - 1)
+    sky_rows = np.nonzero(rows <= cy + 0.5)[0]
+    elev = np.degrees(np.arctan((cy - rows[sky_rows]) / f))
+    pano_row = np.clip(np.floor(elev / PANORAMA_TOP_DEG * PANORAMA_ROWS), 0, PANORAMA_ROWS - 1)
+    alpha = -np.arctan(cols)  # azimuth of a column relative to heading (left positive)
+    ray = np.stack([np.ones_like(cols), -cols], axis=1) / np.sqrt(1 + cols**2)[:, None]
+    return dict(
+        f=f,
+        cy=cy,
+        ground_rows=ground_rows,
+        fwd=fwd,
+        left=left,
+        level=np.repeat(level[:, None], size, axis=1).astype(np.int64),
+        sky_rows=sky_rows,
+        pano_row=pano_row.astype(np.int64),
+        alpha=alpha,
+        ray=ray,
+        cos_alpha=1 / np.sqrt(1 + cols**2),
+    )
+
+
+# --------------------------------------------------------------------------- renderer
+
+
+class Renderer:
+    """Batched driver's-view renderer over a set of tracks (Section 5.2, Figure 5.1).
+
+    ``tracks`` is the list of tracks the cars may drive on; ``render`` takes
+    each car's track index into that list.
+    """
+
+    def __init__(self, tracks: list[Track], camera: CameraConfig | None = None) -> None:
+        self.camera = camera or CameraConfig()
+        self.tracks = list(tracks)
+        rasters = [bake_track(t) for t in self.tracks]
+        shapes = {(r.x0, r.nx, r.ny) for r in rasters}
+        self._per_track_grid = len(shapes) > 1
+        self.rasters = rasters
+        self._build_buffers()
+
+    def _build_buffers(self) -> None:
+        rs = self.rasters
+        self.level_shape = []  # per track: list of (ny_l, nx_l)
+        luma, rgb = [], []
+        level_offsets = np.zeros((len(rs), MIP_LEVELS), dtype=np.int64)
+        total = 0
+        for t, r in enumerate(rs):
+            for lvl, (lum, col) in enumerate(zip(r.luma_levels, r.rgb_levels)):
+                level_offsets[t, lvl] = total
+                total += lum.size
+                luma.append(lum.ravel())
+                rgb.append(col.reshape(-1, 3))
+        self._luma = torch.from_numpy(np.concatenate(luma))
+        self._rgb = torch.from_numpy(np.concatenate(rgb))
+        self._level_offsets = torch.from_numpy(level_offsets)
+        self._level_nx = torch.tensor(
+            [[lv.shape[1] for lv in r.luma_levels] for r in rs], dtype=torch.int64
+        )
+        self._level_ny = torch.tensor(
+            [[lv.shape[0] for lv in r.luma_levels] for r in rs], dtype=torch.int64
+        )
+        self._origin = torch.tensor([[r.x0, r.y0] for r in rs], dtype=torch.float64)
+        fny, fnx = rs[0].wall_distance.shape
+        if any(r.wall_distance.shape != (fny, fnx) for r in rs):
+            self._field_shape = None
+        self._field_shapes = torch.tensor([r.wall_distance.shape for r in rs], dtype=torch.int64)
+        field_off = np.cumsum([0] + [r.wall_distance.size for r in rs])[:-1]
+        self._field_offsets = torch.from_numpy(field_off.astype(np.int64))
+        self._wall = torch.from_numpy(np.concatenate([r.wall_distance.ravel() for r in rs]))
+        self._arc = torch.from_numpy(np.concatenate([r.arc_length.ravel() for r in rs]))
+        pano = np.stack([r.panorama_rgb for r in rs])
+        self._pano_rgb = torch.from_numpy(pano.reshape(-1, 3))
+        self._pano_luma = torch.from_numpy(luminance(pano).ravel())
+        self._geometry_cache: dict = {}
+
+    def _geometry(self, size: int):
+        if size not in self._geometry_cache:
+            g = _camera_geometry(size, self.camera)
+            self._geometry_cache[size] = dict(
+                g,
+                fwd_t=torch.from_numpy(g["fwd"].ravel()).float(),
+                left_t=torch.from_numpy(g["left"].ravel()).float(),
+                level_t=torch.from_numpy(g["level"].ravel()),
+                scale_t=torch.from_numpy((1.0 / (TEXEL * 2.0 ** g["level"].ravel()))).float(),
+                pano_row_t=torch.from_numpy(g["pano_row"]),
+                alpha_t=torch.from_numpy(g["alpha"]).float(),
+                ray_t=torch.from_numpy(g["ray"]).float(),
+                cos_t=torch.from_numpy(g["cos_alpha"]).float(),
+                rows_t=torch.arange(size, dtype=torch.float32) + 0.5,
+            )
+        return self._geometry_cache[size]
+
+    @torch.no_grad()
+    def render(
+        self,
+        pose: np.ndarray,
+        track_index: np.ndarray,
+        size: int = 64,
+        supersample: int = 1,
+        channels: str = "luma",
+    ) -> np.ndarray:
+        """Draw the views of N cars.
+
+        ``pose`` is (N, 3) ``(x, y, heading)`` in metres and radians;
+        ``track_index`` (N,) indexes ``self.tracks``. Returns (N, size, size)
+        uint8 luminance (``channels="luma"``) or (N, size, size, 3) uint8 RGB
+        (``channels="rgb"``). With ``supersample=k`` the view is drawn at
+        ``k*size`` and averaged over k x k blocks.
+        """
+        pose = np.asarray(pose, dtype=np.float64).reshape(-1, 3)
+        tix = torch.as_tensor(np.asarray(track_index, dtype=np.int64).reshape(-1))
+        n = len(pose)
+        s = size * supersample
+        img = self._draw(pose, tix, s, channels == "rgb")  # (N, s, s[, 3]) float or uint8
+        if supersample > 1:
+            img = img.float()
+            if img.dim() == 3:
+                img = img.reshape(n, size, supersample, size, supersample).mean((2, 4))
+            else:
+                img = img.reshape(n, size, supersample, size, supersample, 3).mean((2, 4))
+            img = img.round().clamp(0, 255).to(torch.uint8)
+        return img.numpy()
+
+    def _draw(self, pose: np.ndarray, tix: torch.Tensor, s: int, rgb: bool) -> torch.Tensor:
+        g = self._geometry(s)
+        n = len(pose)
+        origin = self._origin[tix]  # (N, 2) float64
+        # Positions relative to the grid origin in float64, then float32 for the per-pixel work.
+        rel_x = torch.as_tensor(pose[:, 0]) - origin[:, 0]
+        rel_y = torch.as_tensor(pose[:, 1]) - origin[:, 1]
+        c = torch.as_tensor(np.cos(pose[:, 2])).float()[:, None]
+        sn = torch.as_tensor(np.sin(pose[:, 2])).float()[:, None]
+        rx, ry = rel_x.float()[:, None], rel_y.float()[:, None]
+        texels = self._rgb if rgb else self._luma
+
+        # Ground: rotate/translate the per-pixel offsets, gather from the mip level.
+        fwd, left = g["fwd_t"][None, :], g["left_t"][None, :]
+        wx = rx + fwd * c - left * sn
+        wy = ry + fwd * sn + left * c
+        scale = g["scale_t"][None, :]
+        level = g["level_t"]
+        nx_l = self._level_nx[tix][:, level]  # (N, K)
+        ny_l = self._level_ny[tix][:, level]
+        ix = torch.minimum(torch.clamp((wx * scale).long(), min=0), nx_l - 1)
+        iy = torch.minimum(torch.clamp((wy * scale).long(), min=0), ny_l - 1)
+        index = self._level_offsets[tix][:, level] + iy * nx_l + ix
+        ground = texels[index]  # (N, K[, 3])
+
+        # Sky: panorama column from world azimuth, row from elevation.
+        heading = torch.as_tensor(pose[:, 2]).float()[:, None]
+        phi = torch.remainder(heading + g["alpha_t"][None, :], 2 * math.pi)
+        pcol = torch.clamp((phi * (PANORAMA_WIDTH / (2 * math.pi))).long(), 0, PANORAMA_WIDTH - 1)
+        prow = g["pano_row_t"]
+        pano_index = (
+            tix[:, None, None] * (PANORAMA_ROWS * PANORAMA_WIDTH)
+            + prow[None, :, None] * PANORAMA_WIDTH
+            + pcol[:, None, :]
+        )
+        sky = (self._pano_rgb if rgb else self._pano_luma)[pano_index]  # (N, R_sky, s[, 3])
+
+        ch = (3,) if rgb else ()
+        n_ground = len(g["ground_rows"])
+        frame = torch.cat([sky, ground.reshape((n, n_ground, s) + ch)], dim=1)
+
+        # Walls: sphere-trace each column over the distance-to-wall raster.
+        t_hit, arc = self._march(rx, ry, c, sn, tix, g)
+        depth = t_hit * g["cos_t"][None, :]  # forward depth (N, s)
+        f, cy, cam = g["f"], g["cy"], self.camera
+        v_bottom = cy + cam.height * f / depth
+        v_top = cy - (cam.wall_height - cam.height) * f / depth
+        rows = g["rows_t"][None, :, None]
+        is_wall = (rows >= v_top[:, None, :]) & (rows < v_bottom[:, None, :])
+        panel = torch.remainder(torch.floor(arc / 3.0), 2.0)  # alternating 3 m panels
+        height_at_row = cam.height + (cy - rows) * depth[:, None, :] / f
+        band = height_at_row > cam.wall_height - 0.3
+        shade = torch.clamp(1.0 - depth / 250.0, 0.55, 1.0)[:, None, :]
+        if rgb:
+            body = torch.where(panel[:, None, :, None] > 0.5, 205.0, 150.0)
+            body = body.expand(n, s, s, 3)
+            top = torch.tensor([175.0, 40.0, 40.0])
+            wall = torch.where(band[..., None], top, body) * shade[..., None]
+            wall = wall.round().to(torch.uint8)
+            frame = torch.where(is_wall[..., None], wall, frame)
+        else:
+            body = torch.where(panel[:, None, :] > 0.5, 205.0, 150.0)
+            top_luma = float(np.array([175.0, 40.0, 40.0]) @ LUMA)
+            wall = torch.where(band, top_luma, body) * shade
+            frame = torch.where(is_wall, wall.round().to(torch.uint8), frame)
+        return frame
+
+    def _march(self, rx, ry, c, sn, tix, g):
+        """Distance along each column's ground ray to the first wall, and the arc length there."""
+        ray = g["ray_t"]  # (s, 2) car frame (forward, left)
+        dx = c * ray[None, :, 0] - sn * ray[None, :, 1]
+        dy = sn * ray[None, :, 0] + c * ray[None, :, 1]
+        shapes = self._field_shapes[tix]
+        fny, fnx = shapes[:, 0:1], shapes[:, 1:2]
+        off = self._field_offsets[tix][:, None]
+        t = torch.zeros_like(dx)
+        inv = 1.0 / FIELD
+        for _ in range(self.camera.march_steps):
+            px, py = rx + t * dx, ry + t * dy
+            ix = torch.minimum(torch.clamp((px * inv).long(), min=0), fnx - 1)
+            iy = torch.minimum(torch.clamp((py * inv).long(), min=0), fny - 1)
+            dist = self._wall[off + iy * fnx + ix]
+            t = torch.clamp(t + torch.clamp(dist, min=0.05), max=self.camera.max_distance)
+        px, py = rx + t * dx, ry + t * dy
+        ix = torch.minimum(torch.clamp((px * inv).long(), min=0), fnx - 1)
+        iy = torch.minimum(torch.clamp((py * inv).long(), min=0), fny - 1)
+        arc = self._arc[off + iy * fnx + ix]
+        return torch.clamp(t, min=0.05), arc
+
+
+def downsample_luminance(rgb: np.ndarray, size: int = 64) -> np.ndarray:
+    """Luminance channel averaged to ``size x size`` (Figure 5.1a -> 5.1b)."""
+    lum = np.asarray(rgb, dtype=np.float64) @ LUMA
+    lead = lum.shape[:-2]
+    h, w = lum.shape[-2:]
+    if h % size or w % size:
+        raise ValueError(f"view of {h}x{w} pixels does not divide into {size}x{size} blocks")
+    blocks = lum.reshape(lead + (size, h // size, size, w // size)).mean(axis=(-3, -1))
+    return np.clip(np.rint(blocks), 0, 255).astype(np.uint8)
