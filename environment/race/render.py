@@ -49,17 +49,17 @@ LUMA = np.array([0.299, 0.587, 0.114])
 class CameraConfig:
     """Camera of the driver's view (Figure 5.1)."""
 
-    fov_deg: float = 80.0
+    fov_deg: float = 70.0
     """Horizontal (and vertical: square image) field of view in degrees."""
     height: float = 1.0
     """Eye height above the ground in metres."""
-    horizon: float = 0.4
+    horizon: float = 0.45
     """Row of the horizon as a fraction of the image height from the top."""
-    wall_height: float = 1.3
+    wall_height: float = 2.0
     """Height of the walls in metres (above the eye, so walls hide what lies behind)."""
     max_distance: float = 200.0
     """Ray-march range in metres."""
-    march_steps: int = 40
+    march_steps: int = 24
     """Sphere-tracing iterations per image column."""
 
 
@@ -363,69 +363,98 @@ class Renderer:
     """Batched driver's-view renderer over a set of tracks (Section 5.2, Figure 5.1).
 
     ``tracks`` is the list of tracks the cars may drive on; ``render`` takes
-    each car's track index into that list.
+    each car's track index into that list. All tracks' rasters are padded to
+    one common shape so that a frame needs per-pixel constants only.
     """
 
     def __init__(self, tracks: list[Track], camera: CameraConfig | None = None) -> None:
         self.camera = camera or CameraConfig()
         self.tracks = list(tracks)
-        rasters = [bake_track(t) for t in self.tracks]
-        shapes = {(r.x0, r.nx, r.ny) for r in rasters}
-        self._per_track_grid = len(shapes) > 1
-        self.rasters = rasters
+        self.rasters = [bake_track(t) for t in self.tracks]
         self._build_buffers()
+        self._geometry_cache: dict = {}
 
     def _build_buffers(self) -> None:
         rs = self.rasters
-        self.level_shape = []  # per track: list of (ny_l, nx_l)
-        luma, rgb = [], []
-        level_offsets = np.zeros((len(rs), MIP_LEVELS), dtype=np.int64)
-        total = 0
+        self.level_shapes = [
+            (max(r.luma_levels[lv].shape[0] for r in rs), max(r.luma_levels[lv].shape[1] for r in rs))
+            for lv in range(MIP_LEVELS)
+        ]
+        sizes = [h * w for h, w in self.level_shapes]
+        self._level_offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self._track_stride = int(sum(sizes))
+        luma = np.zeros((len(rs), self._track_stride), dtype=np.uint8)
+        rgb = np.zeros((len(rs), self._track_stride, 3), dtype=np.uint8)
         for t, r in enumerate(rs):
-            for lvl, (lum, col) in enumerate(zip(r.luma_levels, r.rgb_levels)):
-                level_offsets[t, lvl] = total
-                total += lum.size
-                luma.append(lum.ravel())
-                rgb.append(col.reshape(-1, 3))
-        self._luma = torch.from_numpy(np.concatenate(luma))
-        self._rgb = torch.from_numpy(np.concatenate(rgb))
-        self._level_offsets = torch.from_numpy(level_offsets)
-        self._level_nx = torch.tensor(
-            [[lv.shape[1] for lv in r.luma_levels] for r in rs], dtype=torch.int64
-        )
-        self._level_ny = torch.tensor(
-            [[lv.shape[0] for lv in r.luma_levels] for r in rs], dtype=torch.int64
-        )
-        self._origin = torch.tensor([[r.x0, r.y0] for r in rs], dtype=torch.float64)
-        fny, fnx = rs[0].wall_distance.shape
-        if any(r.wall_distance.shape != (fny, fnx) for r in rs):
-            self._field_shape = None
-        self._field_shapes = torch.tensor([r.wall_distance.shape for r in rs], dtype=torch.int64)
-        field_off = np.cumsum([0] + [r.wall_distance.size for r in rs])[:-1]
-        self._field_offsets = torch.from_numpy(field_off.astype(np.int64))
-        self._wall = torch.from_numpy(np.concatenate([r.wall_distance.ravel() for r in rs]))
-        self._arc = torch.from_numpy(np.concatenate([r.arc_length.ravel() for r in rs]))
+            for lv, (h, w) in enumerate(self.level_shapes):
+                pad_l = np.zeros((h, w), dtype=np.uint8)
+                pad_c = np.zeros((h, w, 3), dtype=np.uint8)
+                src_l, src_c = r.luma_levels[lv], r.rgb_levels[lv]
+                pad_l[: src_l.shape[0], : src_l.shape[1]] = src_l
+                pad_c[: src_c.shape[0], : src_c.shape[1]] = src_c
+                o = self._level_offset[lv]
+                luma[t, o : o + h * w] = pad_l.ravel()
+                rgb[t, o : o + h * w] = pad_c.reshape(-1, 3)
+        self._luma = torch.from_numpy(luma.ravel())
+        self._rgb = torch.from_numpy(rgb.reshape(-1, 3))
+        # Highest valid texel index per level and track (tracks may be smaller than the pad).
+        self._level_max = np.array(
+            [[(lv.shape[1] - 1, lv.shape[0] - 1) for lv in r.luma_levels] for r in rs], dtype=np.float32
+        )  # (T, L, 2) = (x, y)
+        self._origin = np.array([[r.x0, r.y0] for r in rs], dtype=np.float64)
+        self.field_shape = (max(r.wall_distance.shape[0] for r in rs), max(r.wall_distance.shape[1] for r in rs))
+        fny, fnx = self.field_shape
+        wall = np.zeros((len(rs), fny, fnx), dtype=np.float32)
+        arc = np.zeros((len(rs), fny, fnx), dtype=np.float32)
+        for t, r in enumerate(rs):
+            h, w = r.wall_distance.shape
+            wall[t, :h, :w] = r.wall_distance
+            arc[t, :h, :w] = r.arc_length
+        self._wall = torch.from_numpy(wall.ravel())
+        self._arc = torch.from_numpy(arc.ravel())
         pano = np.stack([r.panorama_rgb for r in rs])
         self._pano_rgb = torch.from_numpy(pano.reshape(-1, 3))
         self._pano_luma = torch.from_numpy(luminance(pano).ravel())
-        self._geometry_cache: dict = {}
 
     def _geometry(self, size: int):
         if size not in self._geometry_cache:
             g = _camera_geometry(size, self.camera)
+            level = g["level"].ravel()
+            scale = 1.0 / (TEXEL * 2.0 ** level)
+            hw = np.array(self.level_shapes)[level]  # (K, 2) = (h, w)
+            basis = np.stack([scale, g["fwd"].ravel() * scale, g["left"].ravel() * scale])
+            cam = self.camera
+            f, cy = g["f"], g["cy"]
             self._geometry_cache[size] = dict(
                 g,
-                fwd_t=torch.from_numpy(g["fwd"].ravel()).float(),
-                left_t=torch.from_numpy(g["left"].ravel()).float(),
-                level_t=torch.from_numpy(g["level"].ravel()),
-                scale_t=torch.from_numpy((1.0 / (TEXEL * 2.0 ** g["level"].ravel()))).float(),
+                basis=torch.from_numpy(basis).float(),  # (3, K)
+                scale=scale,
+                level_flat=level,
+                row_width=torch.from_numpy(hw[:, 1].astype(np.float32)),
+                pixel_offset=torch.from_numpy(self._level_offset[level].astype(np.float32)),
                 pano_row_t=torch.from_numpy(g["pano_row"]),
                 alpha_t=torch.from_numpy(g["alpha"]).float(),
                 ray_t=torch.from_numpy(g["ray"]).float(),
                 cos_t=torch.from_numpy(g["cos_alpha"]).float(),
-                rows_t=torch.arange(size, dtype=torch.float32) + 0.5,
+                rows_t=(torch.arange(size, dtype=torch.float32) + 0.5)[None, :, None],
+                bottom_k=float(cam.height * f),
+                top_k=float((cam.wall_height - cam.height) * f),
+                band_k=float((cam.wall_height - 0.3 - cam.height) * f),
+                cy=float(cy),
             )
         return self._geometry_cache[size]
+
+    def _pixel_limits(self, tix: np.ndarray, g) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, K) highest texel x and y per pixel (cached per track assignment)."""
+        key = ("limits", tix.tobytes(), len(g["rows_t"][0]))
+        hit = self._geometry_cache.get(key)
+        if hit is None:
+            lim = self._level_max[tix][:, g["level_flat"]]  # (N, K, 2)
+            hit = (torch.from_numpy(lim[..., 0].copy()), torch.from_numpy(lim[..., 1].copy()))
+            if len(self._geometry_cache) > 64:
+                self._geometry_cache = {k: v for k, v in self._geometry_cache.items() if isinstance(k, int)}
+            self._geometry_cache[key] = hit
+        return hit
 
     @torch.no_grad()
     def render(
@@ -444,108 +473,110 @@ class Renderer:
         (``channels="rgb"``). With ``supersample=k`` the view is drawn at
         ``k*size`` and averaged over k x k blocks.
         """
+        if channels not in ("luma", "rgb"):
+            raise ValueError(f"channels must be 'luma' or 'rgb', got {channels!r}")
         pose = np.asarray(pose, dtype=np.float64).reshape(-1, 3)
-        tix = torch.as_tensor(np.asarray(track_index, dtype=np.int64).reshape(-1))
+        tix = np.asarray(track_index, dtype=np.int64).reshape(-1)
+        if len(tix) != len(pose):
+            raise ValueError(f"{len(pose)} poses but {len(tix)} track indices")
+        if len(tix) and (tix.min() < 0 or tix.max() >= len(self.tracks)):
+            raise ValueError(f"track index out of range 0..{len(self.tracks) - 1}: {tix.tolist()}")
         n = len(pose)
         s = size * supersample
-        img = self._draw(pose, tix, s, channels == "rgb")  # (N, s, s[, 3]) float or uint8
+        img = self._draw(pose, tix, s, channels == "rgb")
         if supersample > 1:
-            img = img.float()
-            if img.dim() == 3:
-                img = img.reshape(n, size, supersample, size, supersample).mean((2, 4))
-            else:
-                img = img.reshape(n, size, supersample, size, supersample, 3).mean((2, 4))
+            ch = img.shape[3:]
+            img = img.float().reshape((n, size, supersample, size, supersample) + ch).mean((2, 4))
             img = img.round().clamp(0, 255).to(torch.uint8)
         return img.numpy()
 
-    def _draw(self, pose: np.ndarray, tix: torch.Tensor, s: int, rgb: bool) -> torch.Tensor:
+    def _draw(self, pose: np.ndarray, tix: np.ndarray, s: int, rgb: bool) -> torch.Tensor:
         g = self._geometry(s)
         n = len(pose)
-        origin = self._origin[tix]  # (N, 2) float64
-        # Positions relative to the grid origin in float64, then float32 for the per-pixel work.
-        rel_x = torch.as_tensor(pose[:, 0]) - origin[:, 0]
-        rel_y = torch.as_tensor(pose[:, 1]) - origin[:, 1]
-        c = torch.as_tensor(np.cos(pose[:, 2])).float()[:, None]
-        sn = torch.as_tensor(np.sin(pose[:, 2])).float()[:, None]
-        rx, ry = rel_x.float()[:, None], rel_y.float()[:, None]
+        rel = pose[:, :2] - self._origin[tix]  # float64, relative to each track's grid
+        c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
         texels = self._rgb if rgb else self._luma
+        ch = (3,) if rgb else ()
 
-        # Ground: rotate/translate the per-pixel offsets, gather from the mip level.
-        fwd, left = g["fwd_t"][None, :], g["left_t"][None, :]
-        wx = rx + fwd * c - left * sn
-        wy = ry + fwd * sn + left * c
-        scale = g["scale_t"][None, :]
-        level = g["level_t"]
-        nx_l = self._level_nx[tix][:, level]  # (N, K)
-        ny_l = self._level_ny[tix][:, level]
-        ix = torch.minimum(torch.clamp((wx * scale).long(), min=0), nx_l - 1)
-        iy = torch.minimum(torch.clamp((wy * scale).long(), min=0), ny_l - 1)
-        index = self._level_offsets[tix][:, level] + iy * nx_l + ix
+        # Ground: texel coordinates of every pixel are a (N, 3) @ (3, K) product.
+        ax = torch.from_numpy(np.stack([rel[:, 0], c, -sn], axis=1)).float()
+        ay = torch.from_numpy(np.stack([rel[:, 1], sn, c], axis=1)).float()
+        tx = ax @ g["basis"]
+        ty = ay @ g["basis"]
+        xmax, ymax = self._pixel_limits(tix, g)
+        tx = torch.minimum(tx.clamp_(min=0.0), xmax).floor_()
+        ty = torch.minimum(ty.clamp_(min=0.0), ymax).floor_()
+        index = ty.mul_(g["row_width"]).add_(tx).add_(g["pixel_offset"])
+        base = torch.from_numpy((tix * self._track_stride).astype(np.float64)).float()
+        index = index.add_(base[:, None]).long()
         ground = texels[index]  # (N, K[, 3])
 
         # Sky: panorama column from world azimuth, row from elevation.
-        heading = torch.as_tensor(pose[:, 2]).float()[:, None]
+        heading = torch.from_numpy(pose[:, 2]).float()[:, None]
         phi = torch.remainder(heading + g["alpha_t"][None, :], 2 * math.pi)
         pcol = torch.clamp((phi * (PANORAMA_WIDTH / (2 * math.pi))).long(), 0, PANORAMA_WIDTH - 1)
-        prow = g["pano_row_t"]
         pano_index = (
-            tix[:, None, None] * (PANORAMA_ROWS * PANORAMA_WIDTH)
-            + prow[None, :, None] * PANORAMA_WIDTH
+            torch.from_numpy(tix)[:, None, None] * (PANORAMA_ROWS * PANORAMA_WIDTH)
+            + g["pano_row_t"][None, :, None] * PANORAMA_WIDTH
             + pcol[:, None, :]
         )
         sky = (self._pano_rgb if rgb else self._pano_luma)[pano_index]  # (N, R_sky, s[, 3])
-
-        ch = (3,) if rgb else ()
         n_ground = len(g["ground_rows"])
         frame = torch.cat([sky, ground.reshape((n, n_ground, s) + ch)], dim=1)
 
-        # Walls: sphere-trace each column over the distance-to-wall raster.
-        t_hit, arc = self._march(rx, ry, c, sn, tix, g)
+        # Walls: the rows each column's wall covers, from the marched hit distance.
+        t_hit, arc = self._march(rel, c, sn, tix, g)
         depth = t_hit * g["cos_t"][None, :]  # forward depth (N, s)
-        f, cy, cam = g["f"], g["cy"], self.camera
-        v_bottom = cy + cam.height * f / depth
-        v_top = cy - (cam.wall_height - cam.height) * f / depth
-        rows = g["rows_t"][None, :, None]
-        is_wall = (rows >= v_top[:, None, :]) & (rows < v_bottom[:, None, :])
-        panel = torch.remainder(torch.floor(arc / 3.0), 2.0)  # alternating 3 m panels
-        height_at_row = cam.height + (cy - rows) * depth[:, None, :] / f
-        band = height_at_row > cam.wall_height - 0.3
-        shade = torch.clamp(1.0 - depth / 250.0, 0.55, 1.0)[:, None, :]
+        inv = 1.0 / depth
+        cy = g["cy"]
+        rows = g["rows_t"]
+        top = (cy - g["top_k"] * inv)[:, None, :]
+        band = (cy - g["band_k"] * inv)[:, None, :]
+        bottom = (cy + g["bottom_k"] * inv)[:, None, :]
+        cls = (rows >= top).to(torch.uint8) + (rows >= band) + (rows >= bottom)  # 0 sky, 1 band, 2 body, 3 ground
+        is_wall = (cls == 1) | (cls == 2)
+        shade = torch.clamp(1.0 - depth / 250.0, 0.55, 1.0)
+        panel = torch.remainder(torch.floor(arc / 3.0), 2.0) > 0.5  # alternating 3 m panels
+        body_rgb = torch.where(panel[..., None], torch.tensor([205.0] * 3), torch.tensor([150.0] * 3))
+        band_rgb = torch.tensor([175.0, 40.0, 40.0]).expand_as(body_rgb)
         if rgb:
-            body = torch.where(panel[:, None, :, None] > 0.5, 205.0, 150.0)
-            body = body.expand(n, s, s, 3)
-            top = torch.tensor([175.0, 40.0, 40.0])
-            wall = torch.where(band[..., None], top, body) * shade[..., None]
-            wall = wall.round().to(torch.uint8)
-            frame = torch.where(is_wall[..., None], wall, frame)
-        else:
-            body = torch.where(panel[:, None, :] > 0.5, 205.0, 150.0)
-            top_luma = float(np.array([175.0, 40.0, 40.0]) @ LUMA)
-            wall = torch.where(band, top_luma, body) * shade
-            frame = torch.where(is_wall, wall.round().to(torch.uint8), frame)
-        return frame
+            body_c = (body_rgb * shade[..., None]).round().to(torch.uint8)  # (N, s, 3)
+            band_c = (band_rgb * shade[..., None]).round().to(torch.uint8)
+            wall = torch.where((cls == 1)[..., None], band_c[:, None], body_c[:, None])
+            return torch.where(is_wall[..., None], wall, frame)
+        luma = torch.tensor(LUMA, dtype=torch.float32)
+        body_l = ((body_rgb @ luma) * shade).round().to(torch.uint8)
+        band_l = ((band_rgb @ luma) * shade).round().to(torch.uint8)
+        wall = torch.where(cls == 1, band_l[:, None, :], body_l[:, None, :])
+        return torch.where(is_wall, wall, frame)
 
-    def _march(self, rx, ry, c, sn, tix, g):
-        """Distance along each column's ground ray to the first wall, and the arc length there."""
-        ray = g["ray_t"]  # (s, 2) car frame (forward, left)
-        dx = c * ray[None, :, 0] - sn * ray[None, :, 1]
-        dy = sn * ray[None, :, 0] + c * ray[None, :, 1]
-        shapes = self._field_shapes[tix]
-        fny, fnx = shapes[:, 0:1], shapes[:, 1:2]
-        off = self._field_offsets[tix][:, None]
-        t = torch.zeros_like(dx)
+    def _march(self, rel, c, sn, tix, g):
+        """Distance along each column's ground ray to the first wall, and the arc length there.
+
+        Cone-limited sphere tracing: the step is the distance to the nearest
+        wall, but at least 1% of the distance marched, so grazing rays end
+        within about a pixel's footprint.
+        """
+        cam = self.camera
+        ray = g["ray"]  # (s, 2) car frame (forward, left)
+        fny, fnx = self.field_shape
         inv = 1.0 / FIELD
-        for _ in range(self.camera.march_steps):
-            px, py = rx + t * dx, ry + t * dy
-            ix = torch.minimum(torch.clamp((px * inv).long(), min=0), fnx - 1)
-            iy = torch.minimum(torch.clamp((py * inv).long(), min=0), fny - 1)
-            dist = self._wall[off + iy * fnx + ix]
-            t = torch.clamp(t + torch.clamp(dist, min=0.05), max=self.camera.max_distance)
-        px, py = rx + t * dx, ry + t * dy
-        ix = torch.minimum(torch.clamp((px * inv).long(), min=0), fnx - 1)
-        iy = torch.minimum(torch.clamp((py * inv).long(), min=0), fny - 1)
-        arc = self._arc[off + iy * fnx + ix]
-        return torch.clamp(t, min=0.05), arc
+        dx = torch.from_numpy((c[:, None] * ray[None, :, 0] - sn[:, None] * ray[None, :, 1]) * inv).float()
+        dy = torch.from_numpy((sn[:, None] * ray[None, :, 0] + c[:, None] * ray[None, :, 1]) * inv).float()
+        px0 = torch.from_numpy(rel[:, 0] * inv).float()[:, None]
+        py0 = torch.from_numpy(rel[:, 1] * inv).float()[:, None]
+        off = torch.from_numpy((tix * fny * fnx).astype(np.float32))[:, None]
+        t = torch.zeros_like(dx)
+
+        def lookup(table):
+            px = torch.addcmul(px0, t, dx).clamp_(0.0, fnx - 1.0).floor_()
+            py = torch.addcmul(py0, t, dy).clamp_(0.0, fny - 1.0).floor_()
+            return table[py.mul_(fnx).add_(px).add_(off).long()]
+
+        for _ in range(cam.march_steps):
+            dist = lookup(self._wall)
+            t = torch.minimum(t + torch.maximum(dist, 0.01 * t + 0.02), torch.tensor(cam.max_distance))
+        return t.clamp(min=0.05), lookup(self._arc)
 
 
 def downsample_luminance(rgb: np.ndarray, size: int = 64) -> np.ndarray:
