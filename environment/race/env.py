@@ -24,6 +24,7 @@ is held for ``physics_steps_per_control`` physics steps of 0.022 s.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -41,7 +42,9 @@ def observation_space(config: RaceConfig) -> gym.spaces.Box:
 def action_space() -> gym.spaces.Box:
     """(steering in [-1, 1], acceleration in [0, 1]) of Section 7.4."""
     return gym.spaces.Box(
-        np.array([-1.0, 0.0], dtype=np.float32), np.array([1.0, 1.0], dtype=np.float32), dtype=np.float32
+        np.array([-1.0, 0.0], dtype=np.float32),
+        np.array([1.0, 1.0], dtype=np.float32),
+        dtype=np.float32,
     )
 
 
@@ -60,7 +63,7 @@ def make_config(config: RaceConfig | None, overrides: dict) -> RaceConfig:
 class PixelRaceEnv(gym.Env):
     """Single-car pixel race environment (Chapter 5, Sections 7.4-7.5)."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 5}
 
     def __init__(
         self,

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import torch
@@ -163,14 +163,16 @@ def _ground_rgb(track: Track, d, s, idx, gx, gy) -> np.ndarray:
     turn = kappa[idx]
     in_turn = np.abs(turn) > 1 / 45
     inside = np.sign(d) == np.sign(turn)
-    grass_noise = _hash_noise(gx, np.abs(gy), 3.0, 1) * 0.6 + _hash_noise(gx, np.abs(gy), 0.7, 2) * 0.4
+    grass_noise = (
+        _hash_noise(gx, np.abs(gy), 3.0, 1) * 0.6 + _hash_noise(gx, np.abs(gy), 0.7, 2) * 0.4
+    )
     rgb = np.empty(d.shape + (3,))
     rgb[:] = np.array([70.0, 128.0, 48.0])
     rgb *= (0.8 + 0.35 * grass_noise)[..., None]
     # Gravel trap on the outside of turns, between kerb and wall.
     gravel = in_turn & ~inside & (ad > half) & (ad < track.wall_offset)
     gravel_noise = _hash_noise(s, ad, 0.4, 3)
-    rgb[gravel] = (np.array([196.0, 178.0, 128.0]) * (0.85 + 0.3 * gravel_noise[gravel])[:, None])
+    rgb[gravel] = np.array([196.0, 178.0, 128.0]) * (0.85 + 0.3 * gravel_noise[gravel])[:, None]
     # Asphalt with faint wear noise in track coordinates (mirror symmetric).
     road = ad <= half
     asphalt_noise = _hash_noise(s, ad, 1.5, 4)
@@ -298,7 +300,7 @@ def _bake_cached(name: str, track: Track) -> TrackRaster:
         rgb_levels.append(np.rint(_box2(rgb_levels[-1])).astype(np.uint8))
         luma_levels.append(np.rint(_box2(luma_levels[-1])).astype(np.uint8))
     # Wall-distance and arc-length rasters at FIELD resolution, from the texel fields.
-    step = int(round(FIELD / TEXEL))
+    step = round(FIELD / TEXEL)
     fd = d[step // 2 :: step, step // 2 :: step]
     fs = s[step // 2 :: step, step // 2 :: step]
     wall = np.clip(track.wall_offset - np.abs(fd), 0.0, None).astype(np.float32)
@@ -320,7 +322,7 @@ def _bake_cached(name: str, track: Track) -> TrackRaster:
 # --------------------------------------------------------------------------- camera rays
 
 
-@lru_cache(maxsize=None)
+@cache
 def _camera_geometry(size: int, camera: CameraConfig):
     """Per-pixel ground offsets, mip levels and per-column ray directions of a size x size view."""
     f = (size / 2) / math.tan(math.radians(camera.fov_deg) / 2)
@@ -341,19 +343,19 @@ def _camera_geometry(size: int, camera: CameraConfig):
     pano_row = np.clip(np.floor(elev / PANORAMA_TOP_DEG * PANORAMA_ROWS), 0, PANORAMA_ROWS - 1)
     alpha = -np.arctan(cols)  # azimuth of a column relative to heading (left positive)
     ray = np.stack([np.ones_like(cols), -cols], axis=1) / np.sqrt(1 + cols**2)[:, None]
-    return dict(
-        f=f,
-        cy=cy,
-        ground_rows=ground_rows,
-        fwd=fwd,
-        left=left,
-        level=np.repeat(level[:, None], size, axis=1).astype(np.int64),
-        sky_rows=sky_rows,
-        pano_row=pano_row.astype(np.int64),
-        alpha=alpha,
-        ray=ray,
-        cos_alpha=1 / np.sqrt(1 + cols**2),
-    )
+    return {
+        "f": f,
+        "cy": cy,
+        "ground_rows": ground_rows,
+        "fwd": fwd,
+        "left": left,
+        "level": np.repeat(level[:, None], size, axis=1).astype(np.int64),
+        "sky_rows": sky_rows,
+        "pano_row": pano_row.astype(np.int64),
+        "alpha": alpha,
+        "ray": ray,
+        "cos_alpha": 1 / np.sqrt(1 + cols**2),
+    }
 
 
 # --------------------------------------------------------------------------- renderer
@@ -367,8 +369,13 @@ class Renderer:
     one common shape so that a frame needs per-pixel constants only.
     """
 
-    def __init__(self, tracks: list[Track], camera: CameraConfig | None = None) -> None:
+    def __init__(
+        self, tracks: list[Track], camera: CameraConfig | None = None, threads: int | None = 1
+    ) -> None:
         self.camera = camera or CameraConfig()
+        # Torch threads while drawing. One by default: the per-frame tensors are
+        # small, and on a shared machine multi-threaded small ops wait on busy cores.
+        self.threads = threads
         self.tracks = list(tracks)
         self.rasters = [bake_track(t) for t in self.tracks]
         self._build_buffers()
@@ -377,7 +384,10 @@ class Renderer:
     def _build_buffers(self) -> None:
         rs = self.rasters
         self.level_shapes = [
-            (max(r.luma_levels[lv].shape[0] for r in rs), max(r.luma_levels[lv].shape[1] for r in rs))
+            (
+                max(r.luma_levels[lv].shape[0] for r in rs),
+                max(r.luma_levels[lv].shape[1] for r in rs),
+            )
             for lv in range(MIP_LEVELS)
         ]
         sizes = [h * w for h, w in self.level_shapes]
@@ -399,10 +409,14 @@ class Renderer:
         self._rgb = torch.from_numpy(rgb.reshape(-1, 3))
         # Highest valid texel index per level and track (tracks may be smaller than the pad).
         self._level_max = np.array(
-            [[(lv.shape[1] - 1, lv.shape[0] - 1) for lv in r.luma_levels] for r in rs], dtype=np.float32
+            [[(lv.shape[1] - 1, lv.shape[0] - 1) for lv in r.luma_levels] for r in rs],
+            dtype=np.float32,
         )  # (T, L, 2) = (x, y)
         self._origin = np.array([[r.x0, r.y0] for r in rs], dtype=np.float64)
-        self.field_shape = (max(r.wall_distance.shape[0] for r in rs), max(r.wall_distance.shape[1] for r in rs))
+        self.field_shape = (
+            max(r.wall_distance.shape[0] for r in rs),
+            max(r.wall_distance.shape[1] for r in rs),
+        )
         fny, fnx = self.field_shape
         wall = np.zeros((len(rs), fny, fnx), dtype=np.float32)
         arc = np.zeros((len(rs), fny, fnx), dtype=np.float32)
@@ -420,7 +434,7 @@ class Renderer:
         if size not in self._geometry_cache:
             g = _camera_geometry(size, self.camera)
             level = g["level"].ravel()
-            scale = 1.0 / (TEXEL * 2.0 ** level)
+            scale = 1.0 / (TEXEL * 2.0**level)
             hw = np.array(self.level_shapes)[level]  # (K, 2) = (h, w)
             basis = np.stack([scale, g["fwd"].ravel() * scale, g["left"].ravel() * scale])
             cam = self.camera
@@ -452,7 +466,9 @@ class Renderer:
             lim = self._level_max[tix][:, g["level_flat"]]  # (N, K, 2)
             hit = (torch.from_numpy(lim[..., 0].copy()), torch.from_numpy(lim[..., 1].copy()))
             if len(self._geometry_cache) > 64:
-                self._geometry_cache = {k: v for k, v in self._geometry_cache.items() if isinstance(k, int)}
+                self._geometry_cache = {
+                    k: v for k, v in self._geometry_cache.items() if isinstance(k, int)
+                }
             self._geometry_cache[key] = hit
         return hit
 
@@ -483,7 +499,14 @@ class Renderer:
             raise ValueError(f"track index out of range 0..{len(self.tracks) - 1}: {tix.tolist()}")
         n = len(pose)
         s = size * supersample
-        img = self._draw(pose, tix, s, channels == "rgb")
+        previous = torch.get_num_threads()
+        if self.threads is not None and self.threads != previous:
+            torch.set_num_threads(self.threads)
+        try:
+            img = self._draw(pose, tix, s, channels == "rgb")
+        finally:
+            if torch.get_num_threads() != previous:
+                torch.set_num_threads(previous)
         if supersample > 1:
             ch = img.shape[3:]
             img = img.float().reshape((n, size, supersample, size, supersample) + ch).mean((2, 4))
@@ -533,11 +556,15 @@ class Renderer:
         top = (cy - g["top_k"] * inv)[:, None, :]
         band = (cy - g["band_k"] * inv)[:, None, :]
         bottom = (cy + g["bottom_k"] * inv)[:, None, :]
-        cls = (rows >= top).to(torch.uint8) + (rows >= band) + (rows >= bottom)  # 0 sky, 1 band, 2 body, 3 ground
+        cls = (
+            (rows >= top).to(torch.uint8) + (rows >= band) + (rows >= bottom)
+        )  # 0 sky, 1 band, 2 body, 3 ground
         is_wall = (cls == 1) | (cls == 2)
         shade = torch.clamp(1.0 - depth / 250.0, 0.55, 1.0)
         panel = torch.remainder(torch.floor(arc / 3.0), 2.0) > 0.5  # alternating 3 m panels
-        body_rgb = torch.where(panel[..., None], torch.tensor([205.0] * 3), torch.tensor([150.0] * 3))
+        body_rgb = torch.where(
+            panel[..., None], torch.tensor([205.0] * 3), torch.tensor([150.0] * 3)
+        )
         band_rgb = torch.tensor([175.0, 40.0, 40.0]).expand_as(body_rgb)
         if rgb:
             body_c = (body_rgb * shade[..., None]).round().to(torch.uint8)  # (N, s, 3)
@@ -561,8 +588,12 @@ class Renderer:
         ray = g["ray"]  # (s, 2) car frame (forward, left)
         fny, fnx = self.field_shape
         inv = 1.0 / FIELD
-        dx = torch.from_numpy((c[:, None] * ray[None, :, 0] - sn[:, None] * ray[None, :, 1]) * inv).float()
-        dy = torch.from_numpy((sn[:, None] * ray[None, :, 0] + c[:, None] * ray[None, :, 1]) * inv).float()
+        dx = torch.from_numpy(
+            (c[:, None] * ray[None, :, 0] - sn[:, None] * ray[None, :, 1]) * inv
+        ).float()
+        dy = torch.from_numpy(
+            (sn[:, None] * ray[None, :, 0] + c[:, None] * ray[None, :, 1]) * inv
+        ).float()
         px0 = torch.from_numpy(rel[:, 0] * inv).float()[:, None]
         py0 = torch.from_numpy(rel[:, 1] * inv).float()[:, None]
         off = torch.from_numpy((tix * fny * fnx).astype(np.float32))[:, None]
@@ -575,7 +606,9 @@ class Renderer:
 
         for _ in range(cam.march_steps):
             dist = lookup(self._wall)
-            t = torch.minimum(t + torch.maximum(dist, 0.01 * t + 0.02), torch.tensor(cam.max_distance))
+            t = torch.minimum(
+                t + torch.maximum(dist, 0.01 * t + 0.02), torch.tensor(cam.max_distance)
+            )
         return t.clamp(min=0.05), lookup(self._arc)
 
 

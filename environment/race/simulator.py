@@ -182,6 +182,14 @@ class RaceBatch:
         self._half_width = np.array([t.width / 2 for t in unique])[self.track_index]
         self._wall = np.array([t.wall_offset for t in unique])[self.track_index]
         self._groups = [np.nonzero(self.track_index == k)[0] for k in range(len(unique))]
+        # All centrelines concatenated, so one projection serves every car whatever its track.
+        sizes = np.array([len(t.points) for t in unique])
+        bases = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        self._all_points = np.concatenate([t.points for t in unique])
+        self._all_tangents = np.concatenate([t.tangents for t in unique])
+        self._n_points = sizes[self.track_index][:, None]
+        self._point_base = bases[self.track_index][:, None]
+        self._spacing = np.array([t.spacing for t in unique])[self.track_index]
         self.pose = np.zeros((self.num_cars, 3))
         self.reset()
 
@@ -219,26 +227,49 @@ class RaceBatch:
         self.speed = np.broadcast_to(np.asarray(speed, dtype=np.float64), (self.num_cars,)).copy()
         self._s, self._d, self._seg = self._project(self.pose[:, :2], None)
 
-    def _project(self, xy: np.ndarray, hint):
-        s = np.empty(self.num_cars)
-        d = np.empty(self.num_cars)
-        seg = np.empty(self.num_cars, dtype=np.int64)
-        self._normal = np.empty((self.num_cars, 2))
-        for k, t in enumerate(self.tracks):
-            g = self._groups[k]
-            s[g], d[g], seg[g], self._normal[g] = t.project(
-                xy[g], hint=None if hint is None else hint[g]
-            )
+    def _project(self, xy: np.ndarray, hint, window: int = 3):
+        """Arc length, lateral offset and segment of every car; sets ``self._normal``.
+
+        With ``hint`` (the segments of the previous physics step) only the
+        segments within ``window`` of it are searched: a car moves at most
+        about 1 m (two segments) per physics step even without speed limit.
+        """
+        if hint is None:
+            s = np.empty(self.num_cars)
+            d = np.empty(self.num_cars)
+            seg = np.empty(self.num_cars, dtype=np.int64)
+            self._normal = np.empty((self.num_cars, 2))
+            for k, t in enumerate(self.tracks):
+                g = self._groups[k]
+                s[g], d[g], seg[g], self._normal[g] = t.project(xy[g])
+            return s, d, seg
+        offsets = np.arange(-window, window + 1)[None, :]
+        local = (hint[:, None] + offsets) % self._n_points
+        cand = local + self._point_base
+        a = self._all_points[cand]
+        t = self._all_tangents[cand]
+        rel = xy[:, None, :] - a
+        along = np.clip((rel * t).sum(-1), 0.0, self._spacing[:, None])
+        err = rel - along[..., None] * t
+        best = (err * err).sum(-1).argmin(axis=1)
+        rows = np.arange(self.num_cars)
+        tb = t[rows, best]
+        normal = np.stack([-tb[:, 1], tb[:, 0]], axis=1)
+        d = (rel[rows, best] * normal).sum(-1)
+        seg = local[rows, best]
+        s = np.mod(seg * self._spacing + along[rows, best], self._lengths)
+        self._normal = normal
         return s, d, seg
 
     # ------------------------------------------------------------------ stepping
 
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, dict]:
+    def step(self, actions: np.ndarray, observe: bool = True) -> tuple[np.ndarray | None, dict]:
         """One control step: ``actions`` (N, 2) = (steering in [-1, 1], acceleration in [0, 1]).
 
         Values outside the ranges are clipped (as the thesis clips the RNN
         outputs, Section 7.4); NaN is refused. Returns ``(observations,
-        signals)``.
+        signals)``; with ``observe=False`` no frame is drawn and the
+        observations are ``None`` (for drivers that use the true state).
         """
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (self.num_cars, 2):
@@ -255,7 +286,7 @@ class RaceBatch:
         for _ in range(self.config.physics_steps_per_control):
             self._physics_step(a[:, 0], a[:, 1])
         self.control_steps += 1
-        return self.observe(), self.signals()
+        return (self.observe() if observe else None), self.signals()
 
     def _physics_step(self, steer: np.ndarray, accel: np.ndarray) -> None:
         cfg, car = self.config, self.config.car
@@ -294,8 +325,12 @@ class RaceBatch:
             self.collisions[hit] += into > 0
             cos2 = (h * out).sum(1) ** 2
             v[hit] = np.where(v_normal > 0, v[hit] * (1 - (1 + car.restitution) * cos2), v[hit])
-            s_h, d_h, seg_h, n_h = self._project_subset(np.nonzero(hit)[0], x[hit], y[hit], seg[hit])
-            s[hit], d[hit], seg[hit] = s_h, d_h, seg_h
+            normal_before = self._normal
+            s2, d2, seg2 = self._project(np.stack([x, y], axis=1), seg)
+            s = np.where(hit, s2, s)
+            d = np.where(hit, d2, d)
+            seg = np.where(hit, seg2, seg)
+            self._normal = np.where(hit[:, None], self._normal, normal_before)
         ds = s - self._s
         half = self._lengths / 2
         ds = np.where(ds > half, ds - self._lengths, np.where(ds < -half, ds + self._lengths, ds))
@@ -304,20 +339,6 @@ class RaceBatch:
         self.pose = np.stack([x, y, heading], axis=1)
         self.speed = v
         self.max_speed = np.maximum(self.max_speed, np.abs(v))
-
-    def _project_subset(self, cars, x, y, seg):
-        s = np.empty(len(cars))
-        d = np.empty(len(cars))
-        out_seg = np.empty(len(cars), dtype=np.int64)
-        normal = np.empty((len(cars), 2))
-        xy = np.stack([x, y], axis=1)
-        tix = self.track_index[cars]
-        for k, t in enumerate(self.tracks):
-            m = tix == k
-            if m.any():
-                s[m], d[m], out_seg[m], normal[m] = t.project(xy[m], hint=seg[m])
-        self._normal[cars] = normal
-        return s, d, out_seg, normal
 
     # ------------------------------------------------------------------ outputs
 

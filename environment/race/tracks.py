@@ -19,7 +19,7 @@ The lateral offset ``d`` is positive to the left of the driving direction.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -173,7 +173,7 @@ def _resample_closed(dense: np.ndarray, spacing: float) -> tuple[np.ndarray, flo
     seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     total = cum[-1]
-    m = int(round(total / spacing))
+    m = round(total / spacing)
     actual = total / m
     s = np.arange(m) * actual
     x = np.interp(s, cum, closed[:, 0])
@@ -200,9 +200,13 @@ def make_track(
     """
     wp = np.asarray(waypoints, dtype=np.float64)
     if wp.ndim != 2 or wp.shape[1] != 2 or len(wp) < 4:
-        raise ValueError(f"track {name!r}: waypoints must be (K>=4, 2) metres, got shape {wp.shape}")
+        raise ValueError(
+            f"track {name!r}: waypoints must be (K>=4, 2) metres, got shape {wp.shape}"
+        )
     if not wall_offset > width / 2:
-        raise ValueError(f"track {name!r}: wall_offset {wall_offset} must exceed width/2 = {width / 2}")
+        raise ValueError(
+            f"track {name!r}: wall_offset {wall_offset} must exceed width/2 = {width / 2}"
+        )
     dense, _ = _resample_closed(_catmull_rom_closed(wp), spacing)
     points, actual = _resample_closed(_smooth_closed(dense, smoothing / spacing), spacing)
     track = Track(name=name, points=points, width=width, wall_offset=wall_offset, spacing=actual)
@@ -246,7 +250,7 @@ def mirror_track(track: Track, name: str) -> Track:
     )
 
 
-@lru_cache(maxsize=None)
+@cache
 def builtin_tracks() -> dict[str, Track]:
     """The two mirror-image training tracks of Section 5.2: ``track_a`` and ``track_b``."""
     a = make_track("track_a", TRACK_A_WAYPOINTS)

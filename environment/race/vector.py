@@ -24,6 +24,8 @@ signals)`` and ``fitness()``.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -35,7 +37,10 @@ from environment.race.simulator import RaceBatch, RaceConfig, race_fitness
 class PixelRaceVectorEnv(VectorEnv):
     """``num_envs`` race cars stepping in one batched call (vector entry point of PixelRace-v0)."""
 
-    metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata: ClassVar[dict] = {
+        "render_modes": ["rgb_array"],
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
 
     def __init__(
         self,
@@ -52,7 +57,9 @@ class PixelRaceVectorEnv(VectorEnv):
             tracks = [("track_a", "track_b")[i % 2] for i in range(num_envs)]
         tracks = list(tracks)
         if len(tracks) != num_envs:
-            raise ValueError(f"tracks lists {len(tracks)} tracks but num_envs is {num_envs}; give one per car")
+            raise ValueError(
+                f"tracks lists {len(tracks)} tracks but num_envs is {num_envs}; give one per car"
+            )
         self.num_envs = num_envs
         self.render_mode = render_mode
         self.render_size = render_size
