@@ -51,7 +51,7 @@ class CameraConfig:
 
     fov_deg: float = 70.0
     """Horizontal (and vertical: square image) field of view in degrees."""
-    height: float = 1.0
+    height: float = 1.4
     """Eye height above the ground in metres."""
     horizon: float = 0.45
     """Row of the horizon as a fraction of the image height from the top."""

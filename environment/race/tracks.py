@@ -184,8 +184,8 @@ def _resample_closed(dense: np.ndarray, spacing: float) -> tuple[np.ndarray, flo
 def make_track(
     name: str,
     waypoints,
-    width: float = 10.0,
-    wall_offset: float = 7.5,
+    width: float = 8.0,
+    wall_offset: float = 6.0,
     spacing: float = 0.5,
     smoothing: float = 4.0,
     min_clearance: float | None = None,
