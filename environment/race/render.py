@@ -273,8 +273,75 @@ def _mirror_raster(r: TrackRaster) -> TrackRaster:
 
 
 def bake_track(track: Track) -> TrackRaster:
-    """Bake the rasters of one track (a second or two; cached per track name)."""
+    """Bake the rasters of one track.
+
+    Baking takes a few seconds, so results are cached in memory and on disk
+    (``$THESIS_KIT_CACHE/race`` or ``~/.cache/thesis_kit/race``, one ``.npz``
+    per track keyed by a hash of its geometry and the texture code version).
+    Delete the directory to force a rebake.
+    """
     return _bake_cached(track.name, track)
+
+
+TEXTURE_VERSION = 1  # bump when the texture or raster code changes
+
+
+def _cache_path(track: Track):
+    import hashlib
+    import os
+    from pathlib import Path
+
+    h = hashlib.sha1()
+    h.update(np.ascontiguousarray(track.points).tobytes())
+    h.update(
+        repr((track.width, track.wall_offset, track.spacing, TEXEL, FIELD, MIP_LEVELS)).encode()
+    )
+    h.update(repr((MARGIN, PANORAMA_WIDTH, PANORAMA_ROWS, TEXTURE_VERSION)).encode())
+    root = os.environ.get("THESIS_KIT_CACHE")
+    base = Path(root) if root else Path.home() / ".cache" / "thesis_kit"
+    return base / "race" / f"{h.hexdigest()[:20]}.npz"
+
+
+def _load_cached(track: Track) -> TrackRaster | None:
+    path = _cache_path(track)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = z["meta"]
+            return TrackRaster(
+                x0=float(meta[0]),
+                y0=float(meta[1]),
+                nx=int(meta[2]),
+                ny=int(meta[3]),
+                rgb_levels=[z[f"rgb{i}"] for i in range(MIP_LEVELS)],
+                luma_levels=[z[f"luma{i}"] for i in range(MIP_LEVELS)],
+                wall_distance=z["wall"],
+                arc_length=z["arc"],
+                panorama_rgb=z["pano"],
+            )
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def _store_cached(track: Track, r: TrackRaster) -> None:
+    import os
+
+    path = _cache_path(track)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {f"rgb{i}": a for i, a in enumerate(r.rgb_levels)}
+        arrays.update({f"luma{i}": a for i, a in enumerate(r.luma_levels)})
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+        np.savez(
+            tmp,
+            meta=np.array([r.x0, r.y0, r.nx, r.ny]),
+            wall=r.wall_distance,
+            arc=r.arc_length,
+            pano=r.panorama_rgb,
+            **arrays,
+        )
+        os.replace(tmp, path)  # atomic: parallel servers never read a half-written file
+    except OSError:
+        pass  # a read-only home only costs the rebake next time
 
 
 _BAKED: dict[str, tuple[Track, TrackRaster]] = {}
@@ -292,6 +359,10 @@ def _bake_cached(name: str, track: Track) -> TrackRaster:
             raster = _mirror_raster(bake_track(original))
             _BAKED[name] = (track, raster)
             return raster
+    cached = _load_cached(track)
+    if cached is not None:
+        _BAKED[name] = (track, cached)
+        return cached
     x0, y0, nx, ny = _extent(track)
     d, s, idx, gx, gy = _fields(track, x0, y0, nx, ny, TEXEL)
     rgb = _ground_rgb(track, d, s, idx, gx, gy)
@@ -315,6 +386,7 @@ def _bake_cached(name: str, track: Track) -> TrackRaster:
         arc_length=fs.astype(np.float32),
         panorama_rgb=_panorama(),
     )
+    _store_cached(track, raster)
     _BAKED[name] = (track, raster)
     return raster
 
