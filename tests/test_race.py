@@ -247,7 +247,7 @@ def test_committed_training_images_are_what_the_capture_script_makes():
     fresh = capture_training_images()
     assert committed.shape == (40, 64, 64) and committed.dtype == np.uint8
     np.testing.assert_array_equal(committed, np.stack(list(fresh.values())))
-    assert list(fresh)[0] == "track_a_00" and list(fresh)[-1] == "track_b_19"
+    assert next(iter(fresh)) == "track_a_00" and list(fresh)[-1] == "track_b_19"
     # Track B's images are the mirror images of track A's, and the 20 differ from each other.
     assert np.abs(committed[20:].astype(int) - committed[:20, :, ::-1]).mean() < 0.5
     assert len({im.tobytes() for im in committed}) == 40

@@ -15,6 +15,7 @@ its exit code.
 from __future__ import annotations
 
 import time
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -96,7 +97,7 @@ class RemotePixelRaceEnv(gym.Env):
     the thesis's modified TORCS allowed.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 5}
 
     def __init__(
         self,

@@ -32,6 +32,7 @@ import sys
 import time
 import weakref
 from dataclasses import asdict
+from typing import Self
 
 import numpy as np
 import zmq
@@ -249,8 +250,8 @@ class RaceServer:
                 from environment.race.client import request
 
                 request(self.endpoint, {"cmd": "close"}, timeout=min(timeout, 1.0))
-            except Exception:  # noqa: BLE001 - it may already be dead or stuck; kill below
-                pass
+            except (ServerError, OSError, zmq.ZMQError):
+                pass  # it may already be dead or stuck: terminated and killed below
         for sig in (signal.SIGTERM, signal.SIGKILL):
             try:
                 proc.wait(timeout=timeout)
@@ -278,7 +279,7 @@ class RaceServer:
             raise ServerError("server not started; use `with RaceServer() as s:` or call start()")
         return RemotePixelRaceEnv(self.endpoint, timeout=timeout, process=self.process, **kwargs)
 
-    def __enter__(self) -> RaceServer:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -331,7 +332,7 @@ class RaceServerPool:
         for s in self.servers:
             s.stop()
 
-    def __enter__(self) -> RaceServerPool:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc) -> None:
