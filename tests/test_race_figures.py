@@ -4,9 +4,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from environment.race.figures import driver_paths, figure_5_1, figure_5_2  # noqa: E402
+from environment.race.figures import driver_paths, figure_5_1, figure_5_2
 
 
 def test_figure_5_1_shows_full_view_and_its_64x64_luminance():

@@ -75,7 +75,7 @@ def draw_track(ax, track: Track, path: np.ndarray | None = None) -> None:
         "",
         xy=(x + 12 * np.cos(h), y + 12 * np.sin(h)),
         xytext=(x, y),
-        arrowprops=dict(arrowstyle="->", color="k", lw=1.5),
+        arrowprops={"arrowstyle": "->", "color": "k", "lw": 1.5},
     )
     if path is not None:
         ax.plot(path[:, 0], path[:, 1], color="royalblue", lw=1.2, label="car path")

@@ -452,6 +452,7 @@ class Renderer:
         self.rasters = [bake_track(t) for t in self.tracks]
         self._build_buffers()
         self._geometry_cache: dict = {}
+        self._zero = torch.zeros((), dtype=self._index_dtype)
 
     def _build_buffers(self) -> None:
         rs = self.rasters
@@ -465,6 +466,9 @@ class Renderer:
         sizes = [h * w for h, w in self.level_shapes]
         self._level_offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         self._track_stride = int(sum(sizes))
+        # Texel indices are computed in float32 while they are exact there (< 2**24).
+        exact32 = len(rs) * self._track_stride < 2**24
+        self._index_dtype = torch.float32 if exact32 else torch.float64
         luma = np.zeros((len(rs), self._track_stride), dtype=np.uint8)
         rgb = np.zeros((len(rs), self._track_stride, 3), dtype=np.uint8)
         for t, r in enumerate(rs):
@@ -513,16 +517,15 @@ class Renderer:
             f, cy = g["f"], g["cy"]
             self._geometry_cache[size] = dict(
                 g,
-                basis=torch.from_numpy(basis).float(),  # (3, K)
+                basis=torch.from_numpy(basis).to(self._index_dtype),  # (3, K)
                 scale=scale,
                 level_flat=level,
-                row_width=torch.from_numpy(hw[:, 1].astype(np.float32)),
-                pixel_offset=torch.from_numpy(self._level_offset[level].astype(np.float32)),
+                row_width=torch.from_numpy(hw[:, 1].astype(np.float64)).to(self._index_dtype),
                 pano_row_t=torch.from_numpy(g["pano_row"]),
                 alpha_t=torch.from_numpy(g["alpha"]).float(),
                 ray_t=torch.from_numpy(g["ray"]).float(),
                 cos_t=torch.from_numpy(g["cos_alpha"]).float(),
-                rows_t=(torch.arange(size, dtype=torch.float32) + 0.5)[None, :, None],
+                rows_i16=torch.arange(size, dtype=torch.int16)[None, :, None],
                 bottom_k=float(cam.height * f),
                 top_k=float((cam.wall_height - cam.height) * f),
                 band_k=float((cam.wall_height - 0.3 - cam.height) * f),
@@ -531,12 +534,19 @@ class Renderer:
         return self._geometry_cache[size]
 
     def _pixel_limits(self, tix: np.ndarray, g) -> tuple[torch.Tensor, torch.Tensor]:
-        """(N, K) highest texel x and y per pixel (cached per track assignment)."""
-        key = ("limits", tix.tobytes(), len(g["rows_t"][0]))
+        """(N, K) highest texel x and y and texel offset per pixel (cached per track assignment)."""
+        key = ("limits", tix.tobytes(), len(g["ground_rows"]), g["fwd"].shape[1])
         hit = self._geometry_cache.get(key)
         if hit is None:
             lim = self._level_max[tix][:, g["level_flat"]]  # (N, K, 2)
-            hit = (torch.from_numpy(lim[..., 0].copy()), torch.from_numpy(lim[..., 1].copy()))
+            offset = (tix * self._track_stride)[:, None] + self._level_offset[g["level_flat"]][
+                None, :
+            ]
+            hit = (
+                torch.from_numpy(lim[..., 0].copy()).to(self._index_dtype),
+                torch.from_numpy(lim[..., 1].copy()).to(self._index_dtype),
+                torch.from_numpy(offset.astype(np.float64)).to(self._index_dtype),
+            )
             if len(self._geometry_cache) > 64:
                 self._geometry_cache = {
                     k: v for k, v in self._geometry_cache.items() if isinstance(k, int)
@@ -594,16 +604,14 @@ class Renderer:
         ch = (3,) if rgb else ()
 
         # Ground: texel coordinates of every pixel are a (N, 3) @ (3, K) product.
-        ax = torch.from_numpy(np.stack([rel[:, 0], c, -sn], axis=1)).float()
-        ay = torch.from_numpy(np.stack([rel[:, 1], sn, c], axis=1)).float()
+        ax = torch.from_numpy(np.stack([rel[:, 0], c, -sn], axis=1)).to(self._index_dtype)
+        ay = torch.from_numpy(np.stack([rel[:, 1], sn, c], axis=1)).to(self._index_dtype)
         tx = ax @ g["basis"]
         ty = ay @ g["basis"]
-        xmax, ymax = self._pixel_limits(tix, g)
-        tx = torch.minimum(tx.clamp_(min=0.0), xmax).floor_()
-        ty = torch.minimum(ty.clamp_(min=0.0), ymax).floor_()
-        index = ty.mul_(g["row_width"]).add_(tx).add_(g["pixel_offset"])
-        base = torch.from_numpy((tix * self._track_stride).astype(np.float64)).float()
-        index = index.add_(base[:, None]).long()
+        xmax, ymax, offset = self._pixel_limits(tix, g)
+        tx = torch.clamp(tx, self._zero, xmax).floor_()
+        ty = torch.clamp(ty, self._zero, ymax).floor_()
+        index = ty.mul_(g["row_width"]).add_(tx).add_(offset).long()
         ground = texels[index]  # (N, K[, 3])
 
         # Sky: panorama column from world azimuth, row from elevation.
@@ -624,14 +632,16 @@ class Renderer:
         depth = t_hit * g["cos_t"][None, :]  # forward depth (N, s)
         inv = 1.0 / depth
         cy = g["cy"]
-        rows = g["rows_t"]
-        top = (cy - g["top_k"] * inv)[:, None, :]
-        band = (cy - g["band_k"] * inv)[:, None, :]
-        bottom = (cy + g["bottom_k"] * inv)[:, None, :]
-        cls = (
-            (rows >= top).to(torch.uint8) + (rows >= band) + (rows >= bottom)
-        )  # 0 sky, 1 band, 2 body, 3 ground
-        is_wall = (cls == 1) | (cls == 2)
+
+        def first_row(v):  # first pixel row whose centre lies at or below image height v
+            return torch.clamp(torch.ceil(v - 0.5), 0, s).to(torch.int16)[:, None, :]
+
+        r_top = first_row(cy - g["top_k"] * inv)
+        r_band = first_row(cy - g["band_k"] * inv)
+        r_bottom = first_row(cy + g["bottom_k"] * inv)
+        rows = g["rows_i16"]
+        is_wall = (rows >= r_top) & (rows < r_bottom)
+        in_band = rows < r_band
         shade = torch.clamp(1.0 - depth / 250.0, 0.55, 1.0)
         panel = torch.remainder(torch.floor(arc / 3.0), 2.0) > 0.5  # alternating 3 m panels
         body_rgb = torch.where(
@@ -641,12 +651,12 @@ class Renderer:
         if rgb:
             body_c = (body_rgb * shade[..., None]).round().to(torch.uint8)  # (N, s, 3)
             band_c = (band_rgb * shade[..., None]).round().to(torch.uint8)
-            wall = torch.where((cls == 1)[..., None], band_c[:, None], body_c[:, None])
+            wall = torch.where(in_band[..., None], band_c[:, None], body_c[:, None])
             return torch.where(is_wall[..., None], wall, frame)
         luma = torch.tensor(LUMA, dtype=torch.float32)
         body_l = ((body_rgb @ luma) * shade).round().to(torch.uint8)
         band_l = ((band_rgb @ luma) * shade).round().to(torch.uint8)
-        wall = torch.where(cls == 1, band_l[:, None, :], body_l[:, None, :])
+        wall = torch.where(in_band, band_l[:, None, :], body_l[:, None, :])
         return torch.where(is_wall, wall, frame)
 
     def _march(self, rel, c, sn, tix, g):
