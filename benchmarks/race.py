@@ -86,6 +86,16 @@ def population_evaluation(control_steps: int) -> dict:
 
     torch.manual_seed(0)
     cnn = CNNCompressor().eval()
+    # channels_last makes the 2x2 convolutions and poolings of Table 7.1 2-3x faster
+    # on this CPU than the default layout; the features agree to float rounding.
+    fast_cnn = CNNCompressor().eval()
+    fast_cnn.load_state_dict(cnn.state_dict())
+    fast_cnn = fast_cnn.to(memory_format=torch.channels_last)
+    probe = preprocess_frames(torch.from_numpy(RaceBatch(["track_a"]).observe()))
+    with torch.no_grad():
+        layout_error = (
+            (cnn(probe) - fast_cnn(probe.contiguous(memory_format=torch.channels_last))).abs().max()
+        )
     rnn = ElmanController(n_controllers=192)  # 96 controllers, each raced on both tracks
     batch = RaceBatch(["track_a", "track_b"] * 96)
     start = time.perf_counter()
@@ -95,7 +105,10 @@ def population_evaluation(control_steps: int) -> dict:
     with torch.no_grad():
         for _ in range(control_steps):
             t0 = time.perf_counter()
-            features = cnn(preprocess_frames(torch.from_numpy(obs)))
+            frames = preprocess_frames(torch.from_numpy(obs)).contiguous(
+                memory_format=torch.channels_last
+            )
+            features = fast_cnn(frames)
             out = rnn(features.reshape(192, 3)).numpy()
             net_time += time.perf_counter() - t0
             actions = np.stack([(out[:, 0] + out[:, 1]) / 2, out[:, 2]], axis=1)
@@ -107,7 +120,24 @@ def population_evaluation(control_steps: int) -> dict:
         "networks": net_time,
         "simulation": total - net_time,
         "best": fitness.max(),
+        "layout_error": float(layout_error),
     }
+
+
+def cnn_layout_rates(repeat: int = 5) -> tuple[float, float]:
+    """Seconds per CNNCompressor forward of 192 frames: default layout, channels_last."""
+    from thesis_lib.networks import CNNCompressor, preprocess_frames
+
+    cnn = CNNCompressor().eval()
+    x = preprocess_frames(torch.randint(0, 256, (192, 64, 64), dtype=torch.uint8))
+    xc = x.contiguous(memory_format=torch.channels_last)
+    cl = CNNCompressor().eval().to(memory_format=torch.channels_last)
+    with torch.no_grad():
+        cnn(x)
+        cl(xc)
+        plain = timed(lambda: cnn(x), repeat)
+        fast = timed(lambda: cl(xc), repeat)
+    return plain, fast
 
 
 def main() -> None:
@@ -134,11 +164,17 @@ def main() -> None:
         print(f"CarRacing-v3:                   {racing:8.1f} steps/s  [{racing_note}]")
         print(f"single PixelRace / CarRacing:   {single / racing:8.2f} x")
         print(f"batched PixelRace / CarRacing:  {batched / racing:8.1f} x (car-steps per step)")
+    plain, fast = cnn_layout_rates()
+    print(
+        f"CNNCompressor on 192 frames:    {plain * 1000:8.1f} ms default layout, "
+        f"{fast * 1000:.1f} ms channels_last ({plain / fast:.1f} x)"
+    )
     pop = population_evaluation(args.steps)
     print(
         f"population evaluation, 192 cars x {args.steps} control steps with CNN + RNN: "
         f"{pop['total']:.2f} s (simulation {pop['simulation']:.2f} s, networks {pop['networks']:.2f} s); "
-        f"best min-over-tracks fitness of the random population {pop['best']:.1f}"
+        f"best min-over-tracks fitness of the random population {pop['best']:.1f} "
+        f"(CNN in channels_last; max feature difference to the default layout {pop['layout_error']:.1e})"
     )
 
 
