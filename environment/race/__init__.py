@@ -1,0 +1,18 @@
+"""Pixel race-car simulator standing in for the modified TORCS of Chapter 5.
+
+Importing this package is cheap; the pieces live in submodules:
+
+* :mod:`environment.race.tracks` -- tracks as data, the two mirror tracks (Section 5.2);
+* :mod:`environment.race.render` -- the batched driver's-view camera (Figure 5.1);
+* :mod:`environment.race.simulator` -- ``RaceBatch`` (batched physics, race
+  signals) and ``race_fitness`` (Section 7.5);
+* :mod:`environment.race.env` / :mod:`environment.race.vector` -- ``PixelRace-v0``
+  as a Gymnasium env and vector env;
+* :mod:`environment.race.driver` -- the built-in pure-pursuit driver (Section 7.2);
+* :mod:`environment.race.capture` -- the Section 7.2 training images;
+* :mod:`environment.race.server` / :mod:`environment.race.client` -- ZeroMQ
+  race servers (Section 5.3.1);
+* :mod:`environment.race.figures` -- Figures 5.1 and 5.2.
+
+See ``environment/race/README.md`` for the model, units and wire messages.
+"""
