@@ -113,6 +113,7 @@ def test_wall_hit_gives_damage_and_no_tunnelling(tracks):
     sig = batch.signals()
     assert sig["damage"][0] > 0 and sig["collisions"][0] > 0
     assert max_d <= limit + 1e-9
+    assert sig["max_velocity"][0] > 15  # the 10 km/h limit is off
     # A harder hit costs more damage.
     slow = RaceBatch(["track_a"], RaceConfig(speed_limit_kmh=5.0))
     slow.set_pose([[x + 10, y, h + np.radians(60)]])
