@@ -1,0 +1,283 @@
+"""The compressor objective of Section 7.2, evaluated for a whole population at once.
+
+The CNN compressor (Table 7.1, :class:`~thesis_lib.networks.CNNCompressor`) maps
+each of the 40 training images D_i to a feature vector phi_i in R^3. Its
+parameters are evolved (Algorithm 1) to *discriminate* between the images:
+
+    J(theta) = mean_{i<j} ||phi_i - phi_j|| + min_{i<j} ||phi_i - phi_j||
+
+over the distinct image pairs, where each phi_i has first been L2-normalised.
+
+Two details the printed formula leaves open, decided here:
+
+* **Normalisation.** The 2016 code divided every feature vector by its L2 norm
+  (REFERENCE_NOTES.md). After the final ReLU a vector can be all zero; we define
+  the normalised zero vector as the zero vector, so two all-zero images are at
+  distance 0 and an all-zero and a unit vector at distance 1. The fitness of a
+  network whose features are all zero is therefore exactly 0, never NaN.
+  Features are non-negative, so every distance is at most sqrt(2) and
+  J <= 2 sqrt(2); the thesis's best is 1.30.
+* **The 1/|D| factor.** The formula prints ``1/|D| * sum``; with 40 images and
+  780 pairs that would not be an average. The 2016 code took the mean of
+  ``pdist`` (the mean over the 780 pairs), which is what we do.
+
+Image preprocessing (:func:`images_to_tensor`) is ``x / 255`` to ``[0, 1]``:
+the thesis does not state the compressor's input scaling, so this is our
+choice; notebook 02 reuses the same function so the controller sees features of
+images scaled exactly as in training.
+
+Batched evaluation (EVALUATE-FITNESS-PARALLEL of Algorithm 1): the flat
+parameter vectors of N individuals are stacked into the weights of one network
+with N times the channels, whose convolutions are *grouped* (``groups=N``) so
+individual k only ever sees its own channels. One forward pass over the 40
+images then gives all N x 40 feature vectors. The first convolution reads the
+shared single-channel image, so it is one matrix product of the images' 2x2
+patches with all N*10 filters, arranged so that max pooling is a max over a
+contiguous axis (see :func:`_first_layer`). The flat layout is that of :mod:`thesis_lib.flat_params`
+(``model.parameters()`` order of :class:`CNNCompressor`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from thesis_lib.flat_params import vector_to_model
+from thesis_lib.networks import CNNCompressor
+
+N_PARAMETERS = 993
+"""Length of one flat CNN parameter vector (Table 7.1)."""
+
+_CONVS = [
+    # (in channels, out channels, kernel, pool) of CNNCompressor, in order
+    (1, 10, 2, 3),
+    (10, 10, 2, 2),
+    (10, 10, 2, 3),
+    (10, 3, 2, 2),
+]
+
+DEFAULT_CHUNK_ELEMENTS = 4_000_000
+"""Upper bound on the floats of the first layer's un-pooled output held at once (~16 MB)."""
+
+
+def images_to_tensor(images: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """uint8 grayscale images ``(N, 64, 64)`` or ``(N, 1, 64, 64)`` -> float32 ``(N, 1, 64, 64)`` in [0, 1].
+
+    The compressor's input scaling (``x / 255``), shared by notebooks 01 and 02.
+    Raises ``TypeError`` for non-uint8 input and ``ValueError`` for a wrong shape.
+    """
+    array = torch.as_tensor(np.asarray(images))
+    if array.dtype != torch.uint8:
+        raise TypeError(
+            f"images_to_tensor expects uint8 grayscale images (0..255), got dtype {array.dtype}; "
+            "convert with np.asarray(images, dtype=np.uint8) if they hold integer gray levels"
+        )
+    if array.dim() == 3:
+        array = array.unsqueeze(1)
+    if array.dim() != 4 or array.shape[1] != 1:
+        raise ValueError(
+            f"expected images of shape (N, H, W) or (N, 1, H, W), got {tuple(array.shape)}"
+        )
+    return array.float() / 255.0
+
+
+def _check_population(population: np.ndarray | torch.Tensor) -> torch.Tensor:
+    pop = torch.as_tensor(np.asarray(population), dtype=torch.float32)
+    if pop.dim() == 1:
+        pop = pop.unsqueeze(0)
+    if pop.dim() != 2 or pop.shape[1] != N_PARAMETERS:
+        raise ValueError(
+            f"a CNN population must be a (N, {N_PARAMETERS}) matrix of flat parameter "
+            f"vectors (one row per individual), got shape {tuple(pop.shape)}"
+        )
+    if not torch.isfinite(pop).all():
+        row, col = (~torch.isfinite(pop)).nonzero()[0].tolist()
+        raise ValueError(f"population holds a non-finite value at individual {row}, gene {col}")
+    return pop
+
+
+def _unpack(pop: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Stacked (weight, bias) per conv layer for the grouped network."""
+    n = pop.shape[0]
+    layers, offset = [], 0
+    for c_in, c_out, k, _ in _CONVS:
+        w_size, b_size = c_out * c_in * k * k, c_out
+        weight = pop[:, offset : offset + w_size].reshape(n * c_out, c_in, k, k)
+        offset += w_size
+        bias = pop[:, offset : offset + b_size].reshape(n * c_out)
+        offset += b_size
+        layers.append((weight, bias))
+    return layers
+
+
+def _pool_window_patches(
+    x: torch.Tensor, kernel: int, pool: int
+) -> tuple[torch.Tensor, tuple[int, int]]:
+    """2x2 input patches of every conv output position, grouped by max-pool window.
+
+    ``x`` is ``(B, 1, H, W)``; the result is ``(B, windows, pool*pool, kernel*kernel)``
+    with the kernel axis in the ``(dy, dx)`` order of a Conv2d weight, so that a
+    matrix product with the flattened weights gives the conv outputs of each
+    pooling window side by side and a max over axis 2 is the max pooling.
+    Positions that fall outside the last full window are dropped, as
+    ``max_pool2d`` (floor mode) drops them.
+    """
+    b, _, h, w = x.shape
+    oh, ow = h - kernel + 1, w - kernel + 1
+    ph, pw = oh // pool, ow // pool
+    shifts = [
+        x[:, 0, dy : dy + ph * pool, dx : dx + pw * pool]
+        for dy in range(kernel)
+        for dx in range(kernel)
+    ]
+    p = torch.stack(shifts, dim=-1)  # (B, ph*pool, pw*pool, k*k)
+    p = p.reshape(b, ph, pool, pw, pool, kernel * kernel).permute(0, 1, 3, 2, 4, 5)
+    return p.reshape(b, ph * pw, pool * pool, kernel * kernel).contiguous(), (ph, pw)
+
+
+def _first_layer(
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, pool: int, chunk_elements: int
+) -> torch.Tensor:
+    """Conv 1 + max pool 1 + ReLU of N stacked individuals on single-channel images.
+
+    The first layer reads the same image for every individual, so it is one
+    matrix product of the image patches with all N*10 filters (4 weights each),
+    done a few images at a time so the un-pooled output stays small. This is
+    the bulk of the work, and far faster than ``conv2d`` followed by
+    ``max_pool2d`` on the full (images, N*10, 63, 63) tensor.
+    """
+    kernel = weight.shape[-1]
+    patches, (ph, pw) = _pool_window_patches(x, kernel, pool)
+    w_t = weight.reshape(weight.shape[0], -1).T.contiguous()  # (k*k, N*10)
+    per_image = patches.shape[1] * patches.shape[2] * w_t.shape[1]
+    step = max(1, chunk_elements // per_image)
+    pooled = torch.cat(
+        [torch.matmul(patches[i : i + step], w_t).amax(dim=2) for i in range(0, x.shape[0], step)]
+    )  # (B, windows, N*10)
+    pooled = F.relu(pooled + bias)
+    return pooled.transpose(1, 2).reshape(x.shape[0], w_t.shape[1], ph, pw)
+
+
+def _forward_chunk(pop: torch.Tensor, x: torch.Tensor, chunk_elements: int) -> torch.Tensor:
+    n = pop.shape[0]
+    layers = _unpack(pop)
+    (weight, bias), pool = layers[0], _CONVS[0][3]
+    h = _first_layer(x, weight, bias, pool, chunk_elements)
+    for (weight, bias), (_, _, _, pool) in zip(layers[1:], _CONVS[1:]):
+        h = F.conv2d(h, weight, bias, groups=n)
+        # ReLU and max pooling commute (ReLU is monotone); pooling first is cheaper.
+        h = F.relu(F.max_pool2d(h, pool))
+    return h.reshape(x.shape[0], n, _CONVS[-1][1]).transpose(0, 1)
+
+
+def batched_features(
+    population: np.ndarray | torch.Tensor,
+    images: torch.Tensor,
+    chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
+) -> torch.Tensor:
+    """Raw CNN features of every individual on every image: ``(N, n_images, 3)``.
+
+    ``population`` is ``(N, 993)`` (flat vectors in :class:`CNNCompressor`
+    parameter order); ``images`` is the float tensor from :func:`images_to_tensor`.
+    The whole population runs through one stacked network (grouped
+    convolutions); ``chunk_elements`` bounds the floats of the first layer's
+    un-pooled output held at once (it only changes memory use and speed, not
+    the result).
+    """
+    pop = _check_population(population)
+    x = torch.as_tensor(images, dtype=torch.float32)
+    if x.dim() != 4 or x.shape[1] != 1:
+        raise ValueError(f"images must be (n_images, 1, H, W) floats, got {tuple(x.shape)}")
+    per_individual_image = 10 * (x.shape[2] - 1) * (x.shape[3] - 1)
+    chunk = max(1, int(chunk_elements) // per_individual_image)
+    with torch.no_grad():
+        parts = [
+            _forward_chunk(pop[i : i + chunk], x, int(chunk_elements))
+            for i in range(0, pop.shape[0], chunk)
+        ]
+    return torch.cat(parts, dim=0)
+
+
+def normalise_features(features: torch.Tensor) -> torch.Tensor:
+    """L2-normalise the last axis; an all-zero vector stays zero (see module docstring)."""
+    norms = features.norm(dim=-1, keepdim=True)
+    return torch.where(norms > 0, features / norms.clamp_min(1e-30), torch.zeros_like(features))
+
+
+def discrimination_fitness(features: torch.Tensor) -> torch.Tensor:
+    """Section 7.2 objective for ``(N, n_images, d)`` raw features -> ``(N,)`` fitness.
+
+    mean + min of the Euclidean distances between L2-normalised features over the
+    ``n_images * (n_images - 1) / 2`` distinct pairs (``scipy.spatial.distance.pdist``
+    order and meaning).
+    """
+    feats = torch.as_tensor(features)
+    if feats.dim() == 2:
+        feats = feats.unsqueeze(0)
+    if feats.dim() != 3 or feats.shape[1] < 2:
+        raise ValueError(f"need features of shape (N, n_images >= 2, d), got {tuple(feats.shape)}")
+    unit = normalise_features(feats.double())
+    rows, cols = torch.triu_indices(unit.shape[1], unit.shape[1], offset=1)
+    distances = (unit[:, rows, :] - unit[:, cols, :]).norm(dim=-1)  # (N, pairs)
+    return distances.mean(dim=1) + distances.min(dim=1).values
+
+
+def compressor_fitness(
+    population: np.ndarray | torch.Tensor,
+    images: torch.Tensor,
+    chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
+) -> np.ndarray:
+    """Fitness of every row of a ``(N, 993)`` population on ``images``: ``(N,)`` float64.
+
+    The batched objective used by Algorithm 1 for the compressor; wrap it as
+    ``BatchedEvaluator(CompressorObjective(images))`` or use
+    :class:`CompressorObjective` directly.
+    """
+    features = batched_features(population, images, chunk_elements)
+    return discrimination_fitness(features).numpy()
+
+
+def single_features(vector: Sequence[float] | np.ndarray, images: torch.Tensor) -> torch.Tensor:
+    """Features ``(n_images, 3)`` of ONE individual through the plain :class:`CNNCompressor`.
+
+    The per-individual reference path: used by the test that checks the batched
+    network and by the benchmark's baseline.
+    """
+    model = vector_to_model(np.asarray(vector, dtype=np.float32), CNNCompressor())
+    with torch.no_grad():
+        return model(torch.as_tensor(images, dtype=torch.float32))
+
+
+def single_fitness(vector: Sequence[float] | np.ndarray, images: torch.Tensor) -> float:
+    """Fitness of one individual by one ordinary forward pass (for process pools)."""
+    return float(discrimination_fitness(single_features(vector, images))[0])
+
+
+class CompressorObjective:
+    """Batched Section 7.2 objective bound to a fixed image set: ``(N, 993) -> (N,)``.
+
+    Picklable (it holds only the image tensor), so it can also be sent to
+    worker processes.
+    """
+
+    def __init__(
+        self, images: np.ndarray | torch.Tensor, chunk_elements: int = DEFAULT_CHUNK_ELEMENTS
+    ):
+        tensor = torch.as_tensor(images)
+        self.images = images_to_tensor(tensor) if tensor.dtype == torch.uint8 else tensor.float()
+        if self.images.dim() != 4 or self.images.shape[0] < 2:
+            raise ValueError(
+                f"need at least 2 images shaped (n, 1, H, W) or (n, H, W); got {tuple(self.images.shape)}"
+            )
+        self.chunk_elements = chunk_elements
+
+    def __call__(self, population: np.ndarray) -> np.ndarray:
+        return compressor_fitness(population, self.images, self.chunk_elements)
+
+    def features(self, vector: np.ndarray) -> np.ndarray:
+        """L2-normalised features ``(n_images, 3)`` of one individual (Figure 7.3)."""
+        raw = batched_features(np.asarray(vector)[None, :], self.images, self.chunk_elements)
+        return normalise_features(raw[0]).numpy()
