@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import array
 import concurrent.futures
+import contextlib
 import dataclasses
 import io
 import json
@@ -45,7 +46,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, Self, runtime_checkable
 
 import numpy as np
 import pandas as pd
@@ -182,14 +183,14 @@ class NeuroevolutionHyperparameters:
         cls, mutation_probability: float = 0.20, **overrides: Any
     ) -> NeuroevolutionHyperparameters:
         """Section 7.6.1: population 100, 100 generations, cxpb 0.5, tournament 10, indpb 0.05."""
-        base_values = dict(
-            population_size=100,
-            generations=100,
-            crossover_probability=0.5,
-            tournament_size=10,
-            gene_mutation_probability=0.05,
-            mutation_probability=mutation_probability,
-        )
+        base_values = {
+            "population_size": 100,
+            "generations": 100,
+            "crossover_probability": 0.5,
+            "tournament_size": 10,
+            "gene_mutation_probability": 0.05,
+            "mutation_probability": mutation_probability,
+        }
         return cls(**{**base_values, **overrides})
 
     @classmethod
@@ -197,14 +198,14 @@ class NeuroevolutionHyperparameters:
         cls, mutation_probability: float = 0.20, tournament_size: int = 10, **overrides: Any
     ) -> NeuroevolutionHyperparameters:
         """Section 7.6.2: population 96, 100 generations, cxpb 0.5, indpb 0.10."""
-        base_values = dict(
-            population_size=96,
-            generations=100,
-            crossover_probability=0.5,
-            tournament_size=tournament_size,
-            gene_mutation_probability=0.10,
-            mutation_probability=mutation_probability,
-        )
+        base_values = {
+            "population_size": 96,
+            "generations": 100,
+            "crossover_probability": 0.5,
+            "tournament_size": tournament_size,
+            "gene_mutation_probability": 0.10,
+            "mutation_probability": mutation_probability,
+        }
         return cls(**{**base_values, **overrides})
 
     def replace(self, **changes: Any) -> NeuroevolutionHyperparameters:
@@ -297,17 +298,16 @@ class ProcessPoolEvaluator:
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
 
-    def __enter__(self) -> ProcessPoolEvaluator:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
     def __del__(self) -> None:
-        try:
+        # At interpreter shutdown the executor machinery may already be gone.
+        with contextlib.suppress(OSError, RuntimeError, AttributeError, TypeError):
             self.close()
-        except Exception:  # interpreter shutdown: nothing useful left to do
-            pass
 
     def __getstate__(self) -> dict[str, Any]:
         raise TypeError("a ProcessPoolEvaluator owns a process pool and cannot be pickled")
