@@ -138,3 +138,95 @@ def to_markdown(frame: pd.DataFrame, float_format: str = "{:.4g}") -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
     return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- Chapter 4 / 7
+
+
+def neuroevolution_hyperparameters(hp, applies: str = "CNN compressor") -> pd.DataFrame:
+    """Table 4.1 from a :class:`~thesis_lib.neuroevolution.NeuroevolutionHyperparameters`.
+
+    Columns: the thesis symbol, what it applies to, its purpose (Table 4.1's
+    wording), and the value this run used; rows the thesis does not list
+    (``indpb``, the uniform initialisation, elitism, generations) are marked
+    "(not in Table 4.1)".
+    """
+    if hp.init_scheme == "uniform":
+        init_value = f"not used: uniform in [-{hp.init_bound:g}, {hp.init_bound:g}] instead"
+    else:
+        init_value = f"{hp.init_mean:g}, {hp.init_std:g} (std)"
+    rows = [
+        ["μ0, σ0", "initial population", "mean and variance for each entry", init_value],
+        ["α0", "initial population", "population size", hp.population_size],
+        ["α1", "tournament selection", "tournament size", hp.tournament_size],
+        ["α2", "two-point crossover", "crossover probability", hp.crossover_probability],
+        ["μ1", "gaussian mutation", "mutation mean", hp.mutation_mean],
+        [
+            "σ1",
+            "gaussian mutation",
+            "mutation variance (used as standard deviation)",
+            hp.mutation_std,
+        ],
+        [
+            "α3",
+            "gaussian mutation",
+            "mutation probability (per individual)",
+            hp.mutation_probability,
+        ],
+        [
+            "indpb",
+            "gaussian mutation",
+            "per-gene mutation probability (not in Table 4.1)",
+            hp.gene_mutation_probability,
+        ],
+        [
+            "init",
+            "initial population",
+            "initialisation scheme (not in Table 4.1)",
+            hp.initialisation_description(),
+        ],
+        [
+            "budget",
+            "main loop",
+            "generations after the initial one (not in Table 4.1)",
+            hp.generations,
+        ],
+        [
+            "elitism",
+            "replacement",
+            "best parents kept (not in Table 4.1; 0 as published)",
+            hp.elitism,
+        ],
+    ]
+    frame = pd.DataFrame(
+        rows, columns=["Hyperparameter", "Applies to", "Purpose", f"Value used ({applies})"]
+    )
+    frame[frame.columns[-1]] = frame[frame.columns[-1]].astype(str)
+    return frame
+
+
+def best_fitness_by_mutation(
+    best: dict[float, float],
+    thesis_best: float = 1.30,
+    thesis_mutpb: float = 0.20,
+    generations_to_best: dict[float, int] | None = None,
+) -> pd.DataFrame:
+    """Best CNN fitness per mutation probability next to the thesis's 1.30 (Section 7.6.1).
+
+    The thesis reports only its overall best (1.30, with mutation probability
+    0.20), so that value sits in the row for 0.20 and the other rows' thesis
+    column is empty.
+    """
+    rows = []
+    for mutpb in sorted(best):
+        thesis = thesis_best if abs(mutpb - thesis_mutpb) < 1e-12 else float("nan")
+        row = {
+            "mutation probability": mutpb,
+            "kit best fitness": float(best[mutpb]),
+            "thesis best fitness": thesis,
+            "kit / thesis best": float(best[mutpb]) / thesis_best,
+        }
+        if generations_to_best is not None:
+            row["generation of kit best"] = int(generations_to_best[mutpb])
+        rows.append(row)
+    return pd.DataFrame(rows)

@@ -12,6 +12,8 @@ from typing import Any
 
 _EXPORTS: dict[str, str] = {
     # name: submodule
+    "training_images": "images",
+    "track_labels": "images",
 }
 
 
