@@ -133,3 +133,24 @@ def track_labels(names: list[str]) -> np.ndarray:
         stem = Path(name).stem.lower()
         labels.append(0 if stem.startswith("track_a") else 1 if stem.startswith("track_b") else -1)
     return np.array(labels)
+
+
+def synthetic_road_images(n: int = EXPECTED_COUNT, seed: int = 0) -> np.ndarray:
+    """``(n, 64, 64)`` uint8 stand-ins for the training images: sky, grass and a bending road.
+
+    Not the simulator's images (those are in ``data/training_images/``); tests,
+    benchmarks and the quick notebook fallback use these when the real set is
+    not at hand. The road's bend and width are drawn from ``default_rng(seed)``.
+    """
+    rng = np.random.default_rng(seed)
+    rows, cols = np.mgrid[0 : IMAGE_SIZE[0], 0 : IMAGE_SIZE[1]]
+    horizon = 20
+    out = np.empty((n, *IMAGE_SIZE), dtype=np.uint8)
+    for k in range(n):
+        bend, width = rng.uniform(-20, 20), rng.uniform(6, 20)
+        depth = np.clip((rows - horizon) / (IMAGE_SIZE[0] - horizon), 0, 1)
+        centre = IMAGE_SIZE[1] / 2 + bend * (1 - depth)
+        road = (np.abs(cols - centre) < width * depth + 2) & (rows >= horizon)
+        image = np.where(rows < horizon, 200, np.where(road, 120, 60)).astype(float)
+        out[k] = np.clip(image + rng.normal(0, 5, image.shape), 0, 255).astype(np.uint8)
+    return out

@@ -1,0 +1,117 @@
+"""The Section 7.2 objective: batched features equal the plain CNNCompressor, the
+fitness equals a direct scipy pdist computation, and degenerate features stay finite."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.distance import pdist
+
+from thesis_lib.compressor import (
+    N_PARAMETERS,
+    CompressorObjective,
+    batched_features,
+    compressor_fitness,
+    discrimination_fitness,
+    images_to_tensor,
+    single_features,
+    single_fitness,
+)
+from thesis_lib.data.images import synthetic_road_images as road_images
+from thesis_lib.flat_params import model_to_vector
+from thesis_lib.networks import CNNCompressor
+
+
+@pytest.fixture(scope="module")
+def images():
+    return images_to_tensor(road_images(10))
+
+
+def test_parameter_count_matches_table_7_1():
+    assert N_PARAMETERS == model_to_vector(CNNCompressor()).size == 993
+
+
+def test_batched_features_equal_the_per_individual_network(images):
+    population = np.random.default_rng(1).uniform(-1.5, 1.5, (7, N_PARAMETERS))
+    batched = batched_features(population, images)
+    assert batched.shape == (7, 10, 3)
+    for k, vector in enumerate(population):
+        torch.testing.assert_close(
+            batched[k], single_features(vector, images), rtol=1e-5, atol=1e-5
+        )
+    # a trained-looking network (torch's default init) goes through the same layout
+    model = CNNCompressor()
+    torch.nn.init.normal_(model.layers[0].weight)
+    vector = model_to_vector(model)
+    with torch.no_grad():
+        expected = model(images)
+    torch.testing.assert_close(batched_features(vector[None], images)[0], expected)
+
+
+def test_chunking_does_not_change_the_result(images):
+    population = np.random.default_rng(2).uniform(-1.5, 1.5, (5, N_PARAMETERS))
+    whole = compressor_fitness(population, images)
+    tiny_chunks = compressor_fitness(population, images, chunk_elements=1)
+    np.testing.assert_allclose(tiny_chunks, whole, rtol=1e-6)
+
+
+def _scipy_fitness(features: np.ndarray) -> float:
+    norms = np.linalg.norm(features, axis=1, keepdims=True)
+    unit = np.divide(features, norms, out=np.zeros_like(features), where=norms > 0)
+    distances = pdist(unit, metric="euclidean")
+    return distances.mean() + distances.min()
+
+
+def test_objective_matches_scipy_pdist(images):
+    population = np.random.default_rng(3).uniform(-1.5, 1.5, (6, N_PARAMETERS))
+    fitness = compressor_fitness(population, images)
+    features = batched_features(population, images).double().numpy()
+    expected = [_scipy_fitness(f) for f in features]
+    np.testing.assert_allclose(fitness, expected, rtol=1e-6)
+    assert single_fitness(population[0], images) == pytest.approx(expected[0], rel=1e-6)
+    # bounded: each normalised non-negative pair is at most sqrt(2) apart
+    assert np.all((fitness >= 0) & (fitness <= 2 * np.sqrt(2)))
+
+
+def test_known_features_give_the_hand_computed_fitness():
+    # three orthogonal unit vectors: every pair at sqrt(2), so mean + min = 2 sqrt(2)
+    eye = torch.eye(3)[None] * torch.tensor([2.0, 5.0, 0.1])[:, None]
+    assert discrimination_fitness(eye).item() == pytest.approx(2 * np.sqrt(2))
+
+
+def test_all_zero_and_partly_zero_features_give_finite_fitness(images):
+    zeros = np.zeros((1, N_PARAMETERS))  # every ReLU output is 0
+    assert compressor_fitness(zeros, images).tolist() == [0.0]
+    partly = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 3.0, 4.0]]])
+    value = discrimination_fitness(partly).item()
+    assert np.isfinite(value)
+    assert value == pytest.approx(_scipy_fitness(partly[0].numpy().astype(float)))
+
+
+def test_objective_rejects_bad_input(images):
+    with pytest.raises(ValueError, match=r"\(N, 993\)"):
+        compressor_fitness(np.zeros((3, 992)), images)
+    bad = np.zeros((2, N_PARAMETERS))
+    bad[1, 7] = np.nan
+    with pytest.raises(ValueError, match="individual 1, gene 7"):
+        compressor_fitness(bad, images)
+    with pytest.raises(TypeError, match="uint8"):
+        images_to_tensor(np.zeros((2, 64, 64), dtype=np.float32))
+
+
+def test_images_to_tensor_scales_to_unit_interval():
+    tensor = images_to_tensor(np.array([[[0, 255], [51, 102]]], dtype=np.uint8))
+    assert tensor.shape == (1, 1, 2, 2) and tensor.dtype == torch.float32
+    assert tensor.flatten().tolist() == pytest.approx([0.0, 1.0, 0.2, 0.4])
+
+
+def test_objective_class_accepts_uint8_and_gives_unit_features():
+    raw = road_images(5, seed=4)
+    objective = CompressorObjective(raw)
+    population = np.random.default_rng(5).uniform(-1.5, 1.5, (3, N_PARAMETERS))
+    np.testing.assert_array_equal(
+        objective(population), compressor_fitness(population, images_to_tensor(raw))
+    )
+    features = objective.features(population[0])
+    norms = np.linalg.norm(features, axis=1)
+    assert features.shape == (5, 3)
+    assert np.all((np.abs(norms - 1) < 1e-5) | (norms == 0))

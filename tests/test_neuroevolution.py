@@ -1,0 +1,204 @@
+"""Algorithm 1 on the real objective at a tiny scale: it beats random search, elitism
+makes the best monotone, a resumed run is exact, and bad settings fail clearly."""
+
+import functools
+
+import numpy as np
+import pandas as pd
+import pytest
+from deap import creator
+
+from thesis_lib.compressor import N_PARAMETERS, CompressorObjective, single_fitness
+from thesis_lib.data.images import synthetic_road_images as road_images
+from thesis_lib.neuroevolution import (
+    BatchedEvaluator,
+    NeuroevolutionHyperparameters,
+    ProcessPoolEvaluator,
+    initial_population,
+    load_checkpoint,
+    neuroevolution,
+)
+from thesis_lib.plots.evolution import feature_scatter, fitness_by_mutation, fitness_panels
+from thesis_lib.tables import best_fitness_by_mutation, neuroevolution_hyperparameters
+
+TINY = NeuroevolutionHyperparameters(
+    population_size=16, tournament_size=4, generations=6, mutation_probability=0.3, seed=11
+)
+
+
+@pytest.fixture(scope="module")
+def objective():
+    return CompressorObjective(road_images(8, seed=1))
+
+
+def test_ga_beats_random_search_with_the_same_evaluations():
+    # A GA run at this scale is noisy, so compare the average over three seeds.
+    objective = CompressorObjective(road_images(12, seed=1))
+    ga_best, random_best = [], []
+    for seed in range(3):
+        hp = NeuroevolutionHyperparameters(
+            population_size=30,
+            tournament_size=10,
+            generations=15,
+            mutation_probability=0.2,
+            seed=seed,
+        )
+        result = neuroevolution(N_PARAMETERS, objective, hp, progress=False)
+        evaluations = int(result.logbook_frame()["nevals"].sum())
+        candidates = initial_population(
+            N_PARAMETERS, hp.replace(population_size=evaluations, seed=100 + seed)
+        )
+        ga_best.append(result.best_fitness)
+        random_best.append(objective(candidates).max())
+        assert result.best_fitness == pytest.approx(objective(result.best_individual[None])[0])
+    assert np.mean(ga_best) > np.mean(random_best) + 0.05
+
+
+def test_elitism_makes_the_best_fitness_monotone(objective):
+    result = neuroevolution(
+        N_PARAMETERS, objective, TINY.replace(elitism=1, mutation_probability=0.9), progress=False
+    )
+    maxima = result.logbook_frame()["max"].to_numpy()
+    assert np.all(np.diff(maxima) >= 0)
+    assert result.best_fitness == maxima[-1]
+
+
+def test_logbook_and_result_shapes(objective):
+    result = neuroevolution(N_PARAMETERS, objective, TINY, progress=False)
+    frame = result.logbook_frame()
+    assert list(frame.index) == list(range(7))
+    assert list(frame.columns) == ["nevals", "max", "mean", "min", "std"]
+    assert frame.loc[0, "nevals"] == 16 and (frame["nevals"].iloc[1:] <= 16).all()
+    assert result.generation_best.shape == (7, N_PARAMETERS)
+    np.testing.assert_allclose(result.generation_best_fitness, frame["max"])
+    assert result.hall_of_fame.shape[0] <= TINY.hall_of_fame_size
+    assert np.all(np.diff(result.hall_of_fame_fitness) <= 0)
+    assert result.best_fitness == frame["max"].max()
+    assert result.wall_time_s > 0
+
+
+def test_same_seed_same_run_and_resumption_is_exact(objective, tmp_path):
+    straight = neuroevolution(N_PARAMETERS, objective, TINY, progress=False)
+    again = neuroevolution(N_PARAMETERS, objective, TINY, progress=False)
+    assert list(again.logbook) == list(straight.logbook)
+
+    checkpoint = tmp_path / "run.npz"
+    first = neuroevolution(
+        N_PARAMETERS,
+        objective,
+        TINY.replace(generations=3),
+        checkpoint_path=checkpoint,
+        progress=False,
+    )
+    assert len(first.logbook) == 4
+    state, _ = load_checkpoint(checkpoint)
+    assert state.generation == 3
+    # disturb every global generator: resumption must restore them from the file
+    np.random.seed(123)
+    resumed = neuroevolution(
+        N_PARAMETERS, objective, TINY, checkpoint_path=checkpoint, resume=True, progress=False
+    )
+    assert resumed.resumed_from_generation == 3
+    assert list(resumed.logbook) == list(straight.logbook)
+    np.testing.assert_array_equal(resumed.population, straight.population)
+    np.testing.assert_array_equal(resumed.hall_of_fame, straight.hall_of_fame)
+    np.testing.assert_array_equal(resumed.generation_best, straight.generation_best)
+    assert not list(tmp_path.glob("*.tmp"))  # atomic writes leave no temporary file
+
+
+def test_resuming_with_other_hyperparameters_is_refused(objective, tmp_path):
+    checkpoint = tmp_path / "run.npz"
+    neuroevolution(
+        N_PARAMETERS,
+        objective,
+        TINY.replace(generations=1),
+        checkpoint_path=checkpoint,
+        progress=False,
+    )
+    with pytest.raises(ValueError, match="tournament_size: checkpoint 4 vs now 2"):
+        neuroevolution(
+            N_PARAMETERS,
+            objective,
+            TINY.replace(tournament_size=2),
+            checkpoint_path=checkpoint,
+            resume=True,
+            progress=False,
+        )
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"population_size": 1}, "population_size = 1"),
+        ({"tournament_size": 17}, "tournament_size = 17.*population size α0 = 16"),
+        ({"crossover_probability": 1.5}, "crossover_probability = 1.5"),
+        ({"mutation_probability": -0.1}, "mutation_probability = -0.1"),
+        ({"gene_mutation_probability": 2}, "gene_mutation_probability = 2"),
+        ({"init_scheme": "normal"}, "init_scheme = 'normal'"),
+        ({"elitism": 16}, "elitism = 16"),
+        ({"generations": -1}, "generations = -1"),
+        ({"population_size": 2.5}, "population_size = 2.5.*integer"),
+    ],
+)
+def test_bad_hyperparameters_raise_clear_errors(changes, message):
+    with pytest.raises(ValueError, match=message):
+        TINY.replace(**changes)
+
+
+def test_evaluator_errors_name_the_problem():
+    with pytest.raises(ValueError, match=r"shape \(16,\)"):
+        neuroevolution(5, lambda pop: np.zeros(3), TINY, progress=False)
+    with pytest.raises(ValueError, match="NaN fitness .* row 0"):
+        neuroevolution(5, lambda pop: np.full(len(pop), np.nan), TINY, progress=False)
+
+
+def test_gaussian_initialisation_uses_mu0_sigma0():
+    hp = TINY.replace(init_scheme="gaussian", init_mean=2.0, init_std=0.5, population_size=400)
+    pop = initial_population(50, hp)
+    assert abs(pop.mean() - 2.0) < 0.02 and abs(pop.std() - 0.5) < 0.02
+    uniform = initial_population(50, TINY.replace(population_size=400))
+    assert uniform.min() >= -1.5 and uniform.max() <= 1.5 and uniform.std() > 0.8
+
+
+def test_process_pool_gives_the_batched_fitness(objective):
+    population = initial_population(N_PARAMETERS, TINY.replace(population_size=6))
+    fn = functools.partial(single_fitness, images=objective.images)
+    with ProcessPoolEvaluator(fn, processes=2) as pool:
+        pooled = pool(population)
+    assert pool._executor is None  # closed on leaving the block
+    np.testing.assert_allclose(pooled, BatchedEvaluator(objective)(population), rtol=1e-6)
+
+
+def test_creator_classes_are_created_once():
+    import importlib
+
+    import thesis_lib.neuroevolution as module
+
+    before = creator.NeuroevolutionIndividual
+    importlib.reload(module)
+    assert creator.NeuroevolutionIndividual is before
+
+
+def test_table_4_1_and_comparison_table():
+    table = neuroevolution_hyperparameters(NeuroevolutionHyperparameters.cnn_thesis(0.2))
+    values = dict(zip(table["Hyperparameter"], table.iloc[:, -1]))
+    assert values["α0"] == "100" and values["α1"] == "10" and values["α3"] == "0.2"
+    assert values["σ1"] == "1.5" and values["indpb"] == "0.05"
+    rnn = NeuroevolutionHyperparameters.rnn_thesis(0.02, 2)
+    assert (rnn.population_size, rnn.gene_mutation_probability, rnn.tournament_size) == (96, 0.1, 2)
+    comparison = best_fitness_by_mutation({0.05: 1.1, 0.2: 1.3})
+    assert comparison["thesis best fitness"].isna().tolist() == [True, False]
+    assert comparison["kit / thesis best"].tolist() == pytest.approx([1.1 / 1.3, 1.0])
+
+
+def test_figures_have_one_line_per_run():
+    frame = pd.DataFrame({"max": [0.5, 0.7, 0.8], "mean": [0.2, 0.3, 0.5]})
+    runs = {p: frame for p in (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)}
+    fig = fitness_by_mutation(runs)
+    assert [len(ax.lines) for ax in fig.axes[:2]] == [7, 6]  # + thesis reference line
+    grid = fitness_panels({f"({c})": frame for c in "abcd"})
+    assert sum(ax.get_visible() for ax in grid.axes) == 4
+    features = {0: np.random.default_rng(0).random((8, 3)), 5: np.eye(3).repeat(3, 0)[:8]}
+    assert len(feature_scatter(features, labels=[0, 1] * 4).axes) == 2
+    with pytest.raises(ValueError, match="lacks column"):
+        fitness_by_mutation({0.1: frame[["max"]]})
