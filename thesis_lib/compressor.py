@@ -40,6 +40,8 @@ contiguous axis (see :func:`_first_layer`). The flat layout is that of :mod:`the
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -281,3 +283,84 @@ class CompressorObjective:
         """L2-normalised features ``(n_images, 3)`` of one individual (Figure 7.3)."""
         raw = batched_features(np.asarray(vector)[None, :], self.images, self.chunk_elements)
         return normalise_features(raw[0]).numpy()
+
+
+# --------------------------------------------------------------------------- experiment helpers
+
+THESIS_MUTATION_PROBABILITIES = (0.05, 0.10, 0.20, 0.30, 0.40, 0.50)
+"""The α3 values compared in Section 7.6.1 (Figure 7.2)."""
+
+BEST_CNN_FILE = "best_cnn.pt"
+"""File name (in a results directory) of the evolved compressor's ``state_dict``."""
+
+
+def sub_seed(seed: int, index: int) -> int:
+    """A run's own seed derived from the notebook seed (``SeedSequence([seed, index])``)."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+def run_mutation_sweep(
+    images: np.ndarray | torch.Tensor,
+    hyperparameters: Any,
+    mutation_probabilities: Sequence[float] = THESIS_MUTATION_PROBABILITIES,
+    seed: int = 0,
+    checkpoint_dir: str | Path | None = None,
+    progress: bool = False,
+) -> dict[float, Any]:
+    """Section 7.6.1: one NEUROEVOLUTION run of the compressor per mutation probability.
+
+    Run ``i`` uses ``hyperparameters`` with ``mutation_probability`` set to the
+    i-th value and seed ``sub_seed(seed, i)``. With ``checkpoint_dir`` every
+    run checkpoints each generation to ``cnn_seed<seed>_mutpb<p>.npz`` and
+    resumes from it when present (so an interrupted sweep continues).
+    Returns ``{mutation probability: NeuroevolutionResult}``.
+    """
+    from thesis_lib.neuroevolution import neuroevolution
+
+    objective = CompressorObjective(images)
+    results = {}
+    for index, mutpb in enumerate(mutation_probabilities):
+        hp = hyperparameters.replace(mutation_probability=float(mutpb), seed=sub_seed(seed, index))
+        checkpoint = None
+        if checkpoint_dir is not None:
+            checkpoint = Path(checkpoint_dir) / f"cnn_seed{seed}_mutpb{mutpb:.2f}.npz"
+        results[float(mutpb)] = neuroevolution(
+            N_PARAMETERS,
+            objective,
+            hp,
+            checkpoint_path=checkpoint,
+            resume=True,
+            progress=progress,
+            description=f"mutpb {mutpb:.2f}",
+        )
+    return results
+
+
+def save_compressor(vector: np.ndarray, path: str | Path) -> Path:
+    """Save an evolved flat vector as a ``CNNCompressor`` ``state_dict`` (``.pt``) and as ``.npy``.
+
+    ``<path>`` gets the state dict (load it with :func:`load_compressor` or
+    ``torch.load(path, weights_only=True)``); ``<path>.with_suffix('.npy')`` the
+    flat 993-vector in :mod:`thesis_lib.flat_params` order.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model = vector_to_model(np.asarray(vector, dtype=np.float32), CNNCompressor())
+    torch.save(model.state_dict(), path)
+    np.save(path.with_suffix(".npy"), np.asarray(vector, dtype=np.float32))
+    return path
+
+
+def load_compressor(path: str | Path) -> CNNCompressor:
+    """Load an evolved compressor from a ``.pt`` state dict or a ``.npy`` flat vector."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no evolved compressor at {path}; run notebooks/01_cnn_compressor_evolution.ipynb "
+            f"(it writes {BEST_CNN_FILE} into its results_dir)"
+        )
+    model = CNNCompressor()
+    if path.suffix == ".npy":
+        return vector_to_model(np.load(path, allow_pickle=False), model)
+    model.load_state_dict(torch.load(path, weights_only=True))
+    return model

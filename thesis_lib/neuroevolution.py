@@ -53,7 +53,7 @@ import pandas as pd
 import torch
 from deap import base, creator, tools
 from deap.algorithms import varAnd
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from thesis_lib.seeding import seed_everything
 

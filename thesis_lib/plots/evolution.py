@@ -107,7 +107,7 @@ def feature_scatter(
         ax.tick_params(labelsize=6)
     if labels is not None:
         fig.axes[0].legend(fontsize=7, loc="upper left")
-    fig.suptitle(f"{title}: normalised feature vectors of the 40 training images")
+    fig.suptitle(f"{title}: normalised feature vectors of the 40 training images", y=1.03)
     fig.tight_layout()
     return fig
 
@@ -141,6 +141,25 @@ def fitness_panels(
         ax.legend(fontsize=8)
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def image_grid(
+    images: np.ndarray, names: Sequence[str] | None = None, ncols: int = 10, title: str = ""
+) -> Figure:
+    """The training images (Section 7.2) as a grid of grayscale thumbnails."""
+    images = np.asarray(images)
+    nrows = int(np.ceil(len(images) / ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(1.1 * ncols, 1.25 * nrows), squeeze=False)
+    for k, ax in enumerate(axes.flat):
+        ax.axis("off")
+        if k < len(images):
+            ax.imshow(images[k], cmap="gray", vmin=0, vmax=255)
+            if names is not None:
+                ax.set_title(str(names[k]).removesuffix(".png"), fontsize=6)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

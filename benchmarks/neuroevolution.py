@@ -1,0 +1,106 @@
+"""EVALUATE-FITNESS-PARALLEL (Algorithm 1): batched population evaluation vs a per-individual loop.
+
+Section "cnn": one generation of the Section 7.6.1 compressor run -- 100
+individuals x 40 images -- scored (a) by a Python loop that loads each
+individual into a ``CNNCompressor`` and runs one forward pass over the 40
+images, and (b) by :func:`thesis_lib.compressor.compressor_fitness`, which runs
+the whole population through one stacked network. Both are measured in the same
+run, interleaved, and the best of several repeats is reported, with the
+speed-up. The two fitness vectors are also checked to agree.
+
+Run: ``PYTHONPATH=. python benchmarks/neuroevolution.py [--repeats 5] [--threads N]``.
+Further sections (e.g. the RNN controller's race evaluation) register
+themselves in ``SECTIONS``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from thesis_lib.compressor import (
+    N_PARAMETERS,
+    compressor_fitness,
+    discrimination_fitness,
+    images_to_tensor,
+)
+from thesis_lib.data.images import synthetic_road_images, training_images
+from thesis_lib.flat_params import vector_to_model
+from thesis_lib.networks import CNNCompressor
+
+
+def _best_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
+    best, result = float("inf"), None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = fn()
+        best = min(best, time.perf_counter() - start)
+    return best, result
+
+
+def _images() -> tuple[torch.Tensor, str]:
+    try:
+        return images_to_tensor(training_images()), "data/training_images (40 images)"
+    except (FileNotFoundError, ValueError):
+        return images_to_tensor(synthetic_road_images(40)), "40 synthetic road images"
+
+
+def bench_cnn(repeats: int, population_size: int = 100) -> dict[str, float]:
+    images, source = _images()
+    population = np.random.default_rng(0).uniform(-1.5, 1.5, (population_size, N_PARAMETERS))
+    model = CNNCompressor()
+
+    def loop() -> np.ndarray:
+        out = np.empty(population_size)
+        with torch.no_grad():
+            for k, vector in enumerate(population):
+                features = vector_to_model(vector, model)(images)
+                out[k] = float(discrimination_fitness(features)[0])
+        return out
+
+    def batched() -> np.ndarray:
+        return compressor_fitness(population, images)
+
+    loop(), batched()  # warm-up
+    t_loop = t_batched = float("inf")
+    for _ in range(repeats):  # interleaved so both see the same machine load
+        t, fit_loop = _best_time(loop, 1)
+        t_loop = min(t_loop, t)
+        t, fit_batched = _best_time(batched, 1)
+        t_batched = min(t_batched, t)
+    agree = float(np.max(np.abs(fit_loop - fit_batched)))
+    print(
+        f"[cnn] one generation: {population_size} individuals x {images.shape[0]} images "
+        f"({source}), torch threads {torch.get_num_threads()}, best of {repeats}"
+    )
+    print(f"[cnn]   per-individual loop of forward passes : {t_loop * 1000:8.1f} ms")
+    print(f"[cnn]   batched (one stacked network)         : {t_batched * 1000:8.1f} ms")
+    print(
+        f"[cnn]   speed-up                              : {t_loop / t_batched:8.1f}x (goal >= 10x)"
+    )
+    print(f"[cnn]   max |fitness difference|              : {agree:.2e}")
+    return {"loop_s": t_loop, "batched_s": t_batched, "speedup": t_loop / t_batched}
+
+
+SECTIONS: dict[str, Callable[[int], dict[str, float]]] = {"cnn": bench_cnn}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
+    parser.add_argument("--only", choices=sorted(SECTIONS), default=None)
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    for name, section in SECTIONS.items():
+        if args.only in (None, name):
+            section(args.repeats)
+
+
+if __name__ == "__main__":
+    main()
