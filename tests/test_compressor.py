@@ -115,3 +115,35 @@ def test_objective_class_accepts_uint8_and_gives_unit_features():
     norms = np.linalg.norm(features, axis=1)
     assert features.shape == (5, 3)
     assert np.all((np.abs(norms - 1) < 1e-5) | (norms == 0))
+
+
+def test_saved_compressor_loads_back_with_the_same_features(tmp_path, images):
+    from thesis_lib.compressor import BEST_CNN_FILE, load_compressor, save_compressor
+
+    vector = np.random.default_rng(6).uniform(-1.5, 1.5, N_PARAMETERS)
+    path = save_compressor(vector, tmp_path / BEST_CNN_FILE)
+    expected = single_features(vector, images)
+    for source in (path, path.with_suffix(".npy")):
+        with torch.no_grad():
+            torch.testing.assert_close(load_compressor(source)(images), expected)
+    with pytest.raises(FileNotFoundError, match="01_cnn_compressor_evolution"):
+        load_compressor(tmp_path / "missing.pt")
+
+
+def test_mutation_sweep_gives_one_seeded_run_per_probability(tmp_path):
+    from thesis_lib.compressor import run_mutation_sweep, sub_seed
+    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
+
+    hp = NeuroevolutionHyperparameters(population_size=6, tournament_size=2, generations=2)
+    raw = road_images(4, seed=7)
+    runs = run_mutation_sweep(raw, hp, (0.1, 0.5), seed=3, checkpoint_dir=tmp_path)
+    assert list(runs) == [0.1, 0.5]
+    assert [r.hyperparameters.seed for r in runs.values()] == [sub_seed(3, 0), sub_seed(3, 1)]
+    assert [r.hyperparameters.mutation_probability for r in runs.values()] == [0.1, 0.5]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "cnn_seed3_mutpb0.10.npz",
+        "cnn_seed3_mutpb0.50.npz",
+    ]
+    again = run_mutation_sweep(raw, hp, (0.1, 0.5), seed=3, checkpoint_dir=tmp_path)
+    assert again[0.5].resumed_from_generation == 2  # finished runs are read back, not re-run
+    assert list(again[0.5].logbook) == list(runs[0.5].logbook)
