@@ -147,3 +147,12 @@ def test_mutation_sweep_gives_one_seeded_run_per_probability(tmp_path):
     again = run_mutation_sweep(raw, hp, (0.1, 0.5), seed=3, checkpoint_dir=tmp_path)
     assert again[0.5].resumed_from_generation == 2  # finished runs are read back, not re-run
     assert list(again[0.5].logbook) == list(runs[0.5].logbook)
+
+
+def test_fitness_ceiling_is_exact_for_three_images_and_near_one_for_forty():
+    from thesis_lib.compressor import fitness_ceiling
+
+    # three images can sit on the three corners of the positive octant: 2 sqrt(2)
+    assert fitness_ceiling(3, restarts=1, steps=400) == pytest.approx(2 * np.sqrt(2), abs=1e-3)
+    forty = fitness_ceiling(40, restarts=1, steps=1000)
+    assert 0.9 < forty < 1.1  # far below the thesis's 1.30 (see notebook 01)

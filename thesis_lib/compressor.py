@@ -364,3 +364,37 @@ def load_compressor(path: str | Path) -> CNNCompressor:
         return vector_to_model(np.load(path, allow_pickle=False), model)
     model.load_state_dict(torch.load(path, weights_only=True))
     return model
+
+
+def fitness_ceiling(
+    n_images: int = 40, dims: int = 3, restarts: int = 3, steps: int = 2000, seed: int = 0
+) -> float:
+    """Estimate the best Section 7.2 fitness ANY compressor could reach on ``n_images`` images.
+
+    The objective only sees the normalised features, which after the last ReLU
+    are non-negative unit vectors (or zero). So no network can beat the best
+    arrangement of ``n_images`` free points in the positive orthant of the unit
+    sphere. This finds such an arrangement numerically (Adam on free points,
+    with a soft minimum, ``restarts`` random starts) and returns the exact
+    objective of the best one found. It is a lower estimate of the true ceiling
+    (a local optimum), good to about 0.01 for 40 points, where it is about 1.0
+    in three dimensions.
+    """
+    generator = torch.Generator().manual_seed(seed)
+    rows, cols = torch.triu_indices(n_images, n_images, offset=1)
+    best = 0.0
+    for _ in range(restarts):
+        points = torch.rand(n_images, dims, generator=generator).requires_grad_(True)
+        optimiser = torch.optim.Adam([points], lr=0.01)
+        for _ in range(steps):
+            unit = F.relu(points) + 1e-6
+            unit = unit / unit.norm(dim=1, keepdim=True)
+            distances = (unit[rows] - unit[cols] + 1e-12).norm(dim=1)
+            soft_min = -0.02 * torch.logsumexp(-distances / 0.02, dim=0)
+            loss = -(distances.mean() + soft_min)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        with torch.no_grad():
+            best = max(best, float(discrimination_fitness(F.relu(points)[None])[0]))
+    return best

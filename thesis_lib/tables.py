@@ -210,12 +210,14 @@ def best_fitness_by_mutation(
     thesis_best: float = 1.30,
     thesis_mutpb: float = 0.20,
     generations_to_best: dict[float, int] | None = None,
+    ceiling: float | None = None,
 ) -> pd.DataFrame:
     """Best CNN fitness per mutation probability next to the thesis's 1.30 (Section 7.6.1).
 
     The thesis reports only its overall best (1.30, with mutation probability
     0.20), so that value sits in the row for 0.20 and the other rows' thesis
-    column is empty.
+    column is empty. ``ceiling`` (the best fitness any network could reach,
+    :func:`thesis_lib.compressor.fitness_ceiling`) adds a ``kit / ceiling`` column.
     """
     rows = []
     for mutpb in sorted(best):
@@ -228,5 +230,7 @@ def best_fitness_by_mutation(
         }
         if generations_to_best is not None:
             row["generation of kit best"] = int(generations_to_best[mutpb])
+        if ceiling is not None:
+            row["kit / ceiling"] = float(best[mutpb]) / ceiling
         rows.append(row)
     return pd.DataFrame(rows)

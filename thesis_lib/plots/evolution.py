@@ -35,12 +35,15 @@ def fitness_by_mutation(
     runs: Mapping[float, pd.DataFrame],
     thesis_best: float | None = 1.30,
     title: str = "Figure 7.2",
+    ceiling: float | None = None,
 ) -> Figure:
     """Figure 7.2: max (a) and mean (b) fitness per generation for each mutation probability.
 
     ``runs`` maps the mutation probability α3 to that run's logbook frame.
     ``thesis_best`` draws the thesis's best fitness as a dashed reference line
-    in panel (a) (``None`` to omit it).
+    in panel (a) (``None`` to omit it); ``ceiling`` (e.g. from
+    :func:`thesis_lib.compressor.fitness_ceiling`) a dotted line for the best
+    fitness any network could reach.
     """
     if not runs:
         raise ValueError("fitness_by_mutation needs at least one run")
@@ -54,6 +57,8 @@ def fitness_by_mutation(
         axes[0].axhline(
             thesis_best, color="grey", ls="--", lw=1, label=f"thesis best {thesis_best}"
         )
+    if ceiling is not None:
+        axes[0].axhline(ceiling, color="black", ls=":", lw=1, label=f"ceiling ≈ {ceiling:.2f}")
     for ax, panel in zip(axes, ("(a) maximum fitness", "(b) mean fitness")):
         ax.set_title(panel)
         ax.set_xlabel("generation")
