@@ -160,7 +160,9 @@ def _first_layer(
         [torch.matmul(patches[i : i + step], w_t).amax(dim=2) for i in range(0, x.shape[0], step)]
     )  # (B, windows, N*10)
     pooled = F.relu(pooled + bias)
-    return pooled.transpose(1, 2).reshape(x.shape[0], w_t.shape[1], ph, pw)
+    # A channels-last view (no copy): the grouped convolutions and pooling that
+    # follow run about twice as fast on it as on the NCHW layout.
+    return pooled.reshape(x.shape[0], ph, pw, w_t.shape[1]).permute(0, 3, 1, 2)
 
 
 def _forward_chunk(pop: torch.Tensor, x: torch.Tensor, chunk_elements: int) -> torch.Tensor:
