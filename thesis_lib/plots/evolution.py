@@ -64,9 +64,18 @@ def fitness_by_mutation(
         ax.set_xlabel("generation")
         ax.set_ylabel("fitness")
         ax.grid(alpha=0.3)
-    axes[0].legend(title="mutation prob.", fontsize=8)
     fig.suptitle(f"{title}: fitness per generation by mutation probability")
     fig.tight_layout()
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(
+        handles,
+        names,
+        title="mutation probability",
+        fontsize=8,
+        loc="upper center",
+        bbox_to_anchor=(0.5, 0.0),
+        ncol=len(names),
+    )
     return fig
 
 
