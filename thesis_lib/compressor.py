@@ -21,6 +21,11 @@ Two details the printed formula leaves open, decided here:
   780 pairs that would not be an average. The 2016 code took the mean of
   ``pdist`` (the mean over the 780 pairs), which is what we do.
 
+* **The ceiling.** Because the objective only sees non-negative unit vectors,
+  no network can beat the best arrangement of free points in the positive
+  octant; :func:`fitness_ceiling` estimates it numerically at about 1.0 for
+  40 images, below the thesis's reported 1.30 (see notebook 01).
+
 Image preprocessing (:func:`images_to_tensor`) is ``x / 255`` to ``[0, 1]``:
 the thesis does not state the compressor's input scaling, so this is our
 choice; notebook 02 reuses the same function so the controller sees features of
