@@ -25,6 +25,8 @@ _EXPORTS: dict[str, str] = {
     "load_experience": "experience",
     "write_2016_layout": "experience",
     "write_experience": "experience",
+    "training_images": "images",
+    "track_labels": "images",
 }
 
 
