@@ -507,6 +507,7 @@ def write_experience(
         }
         manifest.update(extra_manifest or {})
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+        os.chmod(tmp, 0o755)  # mkdtemp makes it 0700; a dataset is meant to be shared
         if directory.exists():
             shutil.rmtree(directory)
         os.replace(tmp, directory)
