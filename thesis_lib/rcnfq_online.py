@@ -45,6 +45,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import subprocess
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -268,8 +269,8 @@ class ZmqTransport:
         if self.robot is not None:
             try:
                 status = self.robot.wait(10.0)
-            except Exception:
-                status = None
+            except subprocess.TimeoutExpired:
+                status = None  # close() below terminates it
             self.robot.close()
             if status not in (0, None):
                 raise RuntimeError(f"simulated robot exited with status {status} after the episode")
