@@ -20,14 +20,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def tiny(**overrides) -> OnlineConfig:
-    settings = dict(
-        episodes=2,
-        episode_length=30,
-        epsilon_schedule=(1.0, 0.5),
-        iteration_scale=0.004,  # batch1: 4 iterations, target every 1
-        seed=3,
-        torch_threads=1,
-    )
+    settings = {
+        "episodes": 2,
+        "episode_length": 30,
+        "epsilon_schedule": (1.0, 0.5),
+        "iteration_scale": 0.004,  # batch1: 4 iterations, target every 1
+        "seed": 3,
+        "torch_threads": 1,
+    }
     settings.update(overrides)
     return OnlineConfig(**settings)
 
@@ -73,7 +73,9 @@ def test_make_experience_quick_is_loadable_and_deterministic(tmp_path):
     def make(out: Path) -> dict:
         command = [sys.executable, "-m", "thesis_lib.data", "make-experience", "--budget", "quick"]
         command += ["--episode-length", "80", "--seed", "5", "--out", str(out), "--no-progress"]
-        done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+        done = subprocess.run(
+            command, check=False, cwd=ROOT, capture_output=True, text=True, timeout=300
+        )
         assert done.returncode == 0, done.stderr
         assert "episode 4: ε = 0.2, 80 steps" in done.stdout
         return json.loads((out / "manifest.json").read_text())
