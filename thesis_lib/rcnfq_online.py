@@ -525,6 +525,53 @@ def run_online(
     )
 
 
+def refit_offline(
+    experience: ExperienceSet, config: OnlineConfig, progress: bool = True
+) -> tuple[list[FittedQ], list[FitHistory]]:
+    """Algorithm 3's fits (lines 15-24) replayed on recorded episodes, e.g. the thesis's
+    released data: fit k runs on episodes 0..k with ``config.fit_hyperparameters(k)``,
+    starting from the result of fit k - 1. Returns the agent *before* each fit (copies,
+    to fit the same data with other settings) and each fit's history."""
+    import copy
+
+    agent = FittedQ(config.fit_hyperparameters(0))
+    before, histories = [], []
+    n_fits = min(config.n_fits(), experience.n_episodes)
+    for k in range(n_fits):
+        before.append(copy.deepcopy(agent))
+        torch.manual_seed(episode_seed(config.seed, 1000 + k))
+        histories.append(
+            agent.fit(
+                first_episodes(experience, k + 1),
+                hyperparameters=config.fit_hyperparameters(k),
+                progress=progress,
+            )
+        )
+    return before, histories
+
+
+def first_episodes(
+    experience: ExperienceSet, n_episodes: int, max_steps: int | None = None
+) -> ExperienceSet:
+    """Episodes 0..n_episodes-1 of ``experience`` (the replay buffer D after that many
+    episodes), each cut to its first ``max_steps`` steps if given (a small subset for
+    quick sweeps; the validation split stays the last 10% of the result)."""
+    episodes = experience.episodes[:n_episodes]
+    if max_steps is not None:
+        episodes = [
+            Episode(
+                frames=e.frames[: max_steps + 1],
+                actions=e.actions[:max_steps],
+                rewards=e.rewards[:max_steps],
+                epsilon=None if e.epsilon is None else e.epsilon[:max_steps],
+                q_predicted=None if e.q_predicted is None else e.q_predicted[:max_steps],
+                source=e.source,
+            )
+            for e in episodes
+        ]
+    return ExperienceSet(episodes, pixel_scaling=experience.pixel_scaling)
+
+
 def evaluate_policy(
     agent: FittedQ | None,
     n_steps: int,
@@ -567,7 +614,9 @@ __all__ = [
     "ZmqTransport",
     "episode_seed",
     "evaluate_policy",
+    "first_episodes",
     "make_transport",
+    "refit_offline",
     "run_episode",
     "run_online",
     "scaled",
