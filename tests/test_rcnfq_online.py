@@ -113,3 +113,13 @@ def test_a_learned_q_beats_the_random_policy_on_the_simulated_robot():
     assert untrained["average_reward"] < random["average_reward"]
     assert greedy["average_reward"] > random["average_reward"] + 0.2
     assert greedy["action_counts"][1] < 10  # it (nearly) never reverses
+
+
+def test_the_committed_sample_loads_and_says_how_it_was_made():
+    sample = ROOT / "data" / "experience_tuples"
+    data = load_experience(sample)  # verifies the sha256s
+    manifest = json.loads((sample / "manifest.json").read_text())
+    assert manifest["command"] == "python -m thesis_lib.data make-experience --budget quick --seed 0"
+    assert [e.n_steps for e in data] == [250] * 4
+    assert np.isnan(data.episodes[0].q_predicted).all()
+    assert (~np.isnan(data.episodes[3].q_predicted)).mean() > 0.6  # ε = 0.2

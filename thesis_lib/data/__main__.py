@@ -15,7 +15,7 @@ Budgets:
   4500, 9000 and 13500 training tuples (hours on a 2-core CPU: at 2.6 s per
   full-batch iteration on 4500 tuples, ``benchmarks/rcnfq.py``, about 6-7 h;
   minutes on a GPU);
-* ``quick`` -- 4 x 300 steps and 2 % of the iterations (20 + 33 + 33), for tests
+* ``quick`` -- 4 x 250 steps and 2 % of the iterations (20 + 33 + 33), for tests
   and a first look (well under a minute).
 
 ``--iteration-scale`` runs the budget's episodes with a fraction of its
@@ -40,7 +40,7 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = REPO_ROOT / "data" / "experience_tuples"
 BUDGETS = {
     "thesis": {"episode_length": 5000, "iteration_scale": 1.0},
-    "quick": {"episode_length": 300, "iteration_scale": 0.02},
+    "quick": {"episode_length": 250, "iteration_scale": 0.02},
 }
 """Episode length and iteration scale of each budget (4 episodes, ε schedule fixed)."""
 
