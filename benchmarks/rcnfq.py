@@ -51,6 +51,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--chunk", type=int, default=512)
     parser.add_argument("--budget-iterations", type=int, default=15000)
+    parser.add_argument(
+        "--threads",
+        default="1,2",
+        help="torch CPU thread counts to compare for the full-batch iteration (comma-separated)",
+    )
     args = parser.parse_args()
 
     device = seed_everything(0)
@@ -120,6 +125,33 @@ def main() -> None:
         f"estimated wall time for {budget} full-batch iterations at N = {n}: "
         f"{estimate / 3600:.1f} h on this machine ({estimate / budget:.3f} s per iteration)"
     )
+
+    # Thread counts side by side (on a busy 2-core machine one thread can win by far), and the
+    # whole thesis-budget notebook 03_rcnfq: the loop's 3 fits, the 8-way sweep of Figure 8.2,
+    # the alternative fits of Figures 8.3/8.4 and Figure 8.7, each on its own number of
+    # training tuples (cost taken as proportional to tuples x iterations).
+    thesis_notebook = {
+        "loop fit 1 (1000 x 4500)": 1000 * 4500,
+        "loop fits 2, 3 (1650 x 9000, 1650 x 13500)": 1650 * (9000 + 13500),
+        "Figure 8.2 sweep (8 x 1000 x 9000)": 8 * 1000 * 9000,
+        "Figures 8.3/8.4 alternatives (1650 x 9000, 1650 x 13500)": 1650 * (9000 + 13500),
+        "Figure 8.7 (1000 x 9000)": 1000 * 9000,
+    }
+    tuple_iterations = sum(thesis_notebook.values())
+    original = torch.get_num_threads()
+    per_thread = {}
+    for threads in (int(t) for t in args.threads.split(",") if t.strip()):
+        torch.set_num_threads(threads)
+        per_thread[threads] = timed(full_batch_step, args.repeats)
+    torch.set_num_threads(original)
+    fastest = min(per_thread.values())
+    for threads, seconds in per_thread.items():
+        hours = tuple_iterations * seconds / n / 3600
+        print(
+            f"threads {threads}: full-batch iteration {seconds:.3f} s "
+            f"({seconds / fastest:.2f} x the fastest); notebook 03 at budget='thesis' "
+            f"({tuple_iterations / 1e6:.0f}M tuple-iterations): about {hours:.1f} h of fitting"
+        )
 
 
 if __name__ == "__main__":

@@ -122,9 +122,11 @@ class OnlineConfig:
     device: str | None = None
     """Torch device (None: CUDA when present)."""
     torch_threads: int | None = None
-    """CPU threads for the fits (None: leave torch's setting). On a busy 2-core
-    machine 1 thread measured ~10x faster than 2 (``benchmarks/rcnfq.py --threads``).
-    Episodes always run inference with 1 thread (one frame per pass)."""
+    """CPU threads for the fits (None: leave torch's setting, which is the core count).
+    Results depend on it (floating-point summation order), so pin it (e.g. 1) for data
+    that must come out the same on every machine. Speed varies with load: on this busy
+    2-core machine 1 thread measured from ~10x faster to ~1.3x slower than 2
+    (``benchmarks/rcnfq.py --threads 1,2``). Episodes always run inference with 1 thread (one frame per pass)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "epsilon_schedule", tuple(float(e) for e in self.epsilon_schedule))
