@@ -14,7 +14,7 @@ import torch
 from environment.robot import link as robot_link
 from thesis_lib.data import load_experience
 from thesis_lib.rcnfq import FittedQ
-from thesis_lib.rcnfq_online import OnlineConfig, evaluate_policy, run_online
+from thesis_lib.rcnfq_online import OnlineConfig, ZmqTransport, evaluate_policy, run_online
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -119,7 +119,23 @@ def test_the_committed_sample_loads_and_says_how_it_was_made():
     sample = ROOT / "data" / "experience_tuples"
     data = load_experience(sample)  # verifies the sha256s
     manifest = json.loads((sample / "manifest.json").read_text())
-    assert manifest["command"] == "python -m thesis_lib.data make-experience --budget quick --seed 0"
+    assert (
+        manifest["command"] == "python -m thesis_lib.data make-experience --budget quick --seed 0"
+    )
     assert [e.n_steps for e in data] == [250] * 4
     assert np.isnan(data.episodes[0].q_predicted).all()
     assert (~np.isnan(data.episodes[3].q_predicted)).mean() > 0.6  # ε = 0.2
+
+
+def test_a_dead_robot_is_reported_within_seconds_and_leaves_no_process():
+    transport = ZmqTransport(tiny(transport="zmq", step_timeout=5.0))
+    try:
+        frame = transport.start_episode(seed=1)
+        assert frame.shape == (64, 64) and frame.dtype == np.uint8
+        transport.robot.process.kill()
+        transport.robot.process.wait(5.0)
+        with pytest.raises(robot_link.RobotSilentError, match="exited with status"):
+            transport.step(0)
+    finally:
+        transport.close()
+    assert not robot_link._LIVE_ROBOTS
