@@ -56,7 +56,7 @@ import torch
 from tqdm.auto import tqdm
 
 from thesis_lib.data.experience import Episode, ExperienceSet, load_experience, write_experience
-from thesis_lib.rcnfq import FitHistory, FittedQ, RCNFQHyperparameters, preset
+from thesis_lib.rcnfq import FitHistory, FittedQ, RCNFQHyperparameters, preset, select_action
 
 PROGRESS = "progress.json"
 THESIS_FIT_PRESETS = ("batch1", "batch2", "batch3")
@@ -378,7 +378,7 @@ def run_episode(
         for t in bar:
             # with ε = 1 every action is random: skip the network (same draws from rng)
             q = agent.q_values(frames[t]) if epsilon < 1.0 else no_q
-            a, q_a = agent_select(q, epsilon, rng, config.softmax_temperature)
+            a, q_a = select_action(q, epsilon, rng, config.softmax_temperature)
             frames[t + 1], rewards[t], info = transport.step(a)
             actions[t], q_pred[t] = a, q_a
             bumper_steps += bool(info.get("bumper", False))
@@ -407,14 +407,6 @@ def run_episode(
         "seconds": time.perf_counter() - start,
     }
     return record, info
-
-
-def agent_select(
-    q: np.ndarray, epsilon: float, rng: np.random.Generator, temperature: float | None
-) -> tuple[int, float]:
-    from thesis_lib.rcnfq import select_action
-
-    return select_action(q, epsilon, rng, temperature)
 
 
 def run_online(
