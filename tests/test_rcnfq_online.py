@@ -139,3 +139,12 @@ def test_a_dead_robot_is_reported_within_seconds_and_leaves_no_process():
     finally:
         transport.close()
     assert not robot_link._LIVE_ROBOTS
+
+
+def test_one_link_serves_a_second_simulated_robot_after_the_first_exits():
+    with robot_link.RobotLink.bind("tcp://127.0.0.1:*", "tcp://127.0.0.1:*") as link:
+        for seed in (0, 1):
+            with robot_link.SimulatedRobot(link, seed=seed) as robot:
+                data = link.collect(lambda s, t: 0, 5)
+                assert robot.wait(5.0) == 0
+                assert data["a"].tolist() == [0] * 5

@@ -130,6 +130,10 @@ class RobotLink:
         """Register ``check()`` returning an error text when the robot is known dead."""
         self._checks.append(check)
 
+    def remove_liveness_check(self, check: Callable[[], str | None]) -> None:
+        """Unregister ``check`` (a robot that was closed no longer speaks for the link)."""
+        self._checks = [c for c in self._checks if c != check]
+
     def _check_alive(self) -> None:
         for check in self._checks:
             problem = check()
@@ -394,6 +398,7 @@ class SimulatedRobot:
         if self._stderr is not None:
             self._stderr.close()
             self._stderr = None
+        self.link.remove_liveness_check(self.failure)  # the link may serve another robot next
         _LIVE_ROBOTS.discard(self)
 
     def __enter__(self) -> Self:
