@@ -12,6 +12,7 @@ from typing import Any
 
 _EXPORTS: dict[str, str] = {
     # name: submodule
+<<<<<<< HEAD
     "ACTION_NAMES": "experience",
     "Episode": "experience",
     "ExperienceFormatError": "experience",
@@ -25,6 +26,10 @@ _EXPORTS: dict[str, str] = {
     "load_experience": "experience",
     "write_2016_layout": "experience",
     "write_experience": "experience",
+=======
+    "training_images": "images",
+    "track_labels": "images",
+>>>>>>> neuro
 }
 
 
