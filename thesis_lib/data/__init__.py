@@ -12,7 +12,6 @@ from typing import Any
 
 _EXPORTS: dict[str, str] = {
     # name: submodule
-<<<<<<< HEAD
     "ACTION_NAMES": "experience",
     "Episode": "experience",
     "ExperienceFormatError": "experience",
@@ -26,10 +25,8 @@ _EXPORTS: dict[str, str] = {
     "load_experience": "experience",
     "write_2016_layout": "experience",
     "write_experience": "experience",
-=======
     "training_images": "images",
     "track_labels": "images",
->>>>>>> neuro
 }
 
 
