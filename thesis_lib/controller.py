@@ -1,0 +1,525 @@
+"""The CNN + RNN race controller and POLICY-SEARCH-NEUROEVOLUTION (Algorithm 2, Section 4.2).
+
+The policy of Chapter 7 (Sections 7.3-7.5):
+
+1. the frozen, evolved CNN compressor (Table 7.1, notebook 01) maps each 64x64
+   driver's-view frame to 3 features (:func:`thesis_lib.compressor.images_to_tensor`
+   scales the pixels exactly as during the compressor's evolution, ``x / 255``);
+2. an Elman RNN (:class:`~thesis_lib.networks.ElmanController`, 33 parameters)
+   maps the features to 3 linear outputs, its hidden state reset at the start
+   of every race;
+3. the control mapping of Section 7.4 (:func:`control_mapping`):
+   steering = (o1 + o2) / 2 clipped to [-1, 1], acceleration = o3 clipped to [0, 1].
+
+The objective of Section 7.5 is :func:`environment.race.simulator.race_fitness`
+of the race signals (distance, damage, maximum velocity and the mean control
+change c, defined in ``environment/race/README.md``). A candidate's fitness is
+its **minimum over the two mirror-image tracks** (REFERENCE_NOTES.md), so a
+controller that only turns one way scores low.
+
+POLICY-SEARCH-NEUROEVOLUTION (Algorithm 2) is NEUROEVOLUTION (Algorithm 1,
+:func:`thesis_lib.neuroevolution.neuroevolution`) over the 33-dimensional RNN
+parameter vector with J = policy evaluation. Two evaluators sit behind the
+neuroevolution ``Evaluator`` interface:
+
+* :class:`BatchedPolicyEvaluator` (the fast path): a generation of N
+  controllers is ONE :class:`~environment.race.simulator.RaceBatch` of
+  ``N * len(tracks)`` cars (each controller on each track), one
+  ``ElmanController(n_controllers=N * len(tracks))`` holding the population
+  once per track, and one CNN forward per control step over all frames.
+* :class:`RemotePolicyEvaluator`: one controller at a time per ZeroMQ race
+  server (:class:`~environment.race.server.RaceServerPool`), servers driven in
+  parallel threads -- the shape of the thesis's 12 parallel TORCS servers,
+  for parity; it is far slower. :func:`evaluate_controller_env` is the same
+  per-controller evaluation on local ``PixelRaceEnv`` episodes (picklable via
+  ``functools.partial`` for :class:`~thesis_lib.neuroevolution.ProcessPoolEvaluator`).
+
+One choice the thesis leaves open: whether the RNN reads the CNN's raw
+features or the L2-normalised ones the compressor's fitness was computed on
+(Section 7.2). :attr:`PolicyEvaluationConfig.normalise_features` selects it;
+the default feeds the normalised features, the representation the compressor
+was evolved to make discriminative (raw features of an evolved compressor can
+be large and would saturate the tanh units).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from environment.race.simulator import RaceBatch, RaceConfig, race_fitness
+from thesis_lib.compressor import images_to_tensor, normalise_features
+from thesis_lib.networks import CNNCompressor, ElmanController
+from thesis_lib.neuroevolution import (
+    NeuroevolutionHyperparameters,
+    NeuroevolutionResult,
+    neuroevolution,
+)
+
+N_PARAMETERS = ElmanController.parameters_per_controller()
+"""Length of one flat RNN controller vector (33, Section 7.3)."""
+
+THESIS_TRACKS = ("track_a", "track_b")
+"""The two mirror-image tracks of Section 5.2 every candidate races on."""
+
+THESIS_GRID = ((0.02, 2), (0.02, 10), (0.20, 2), (0.20, 10))
+"""Section 7.6.2's (mutation probability α3, tournament size α1) configurations (Figure 7.4)."""
+
+SIGNAL_TERMS = ("distance", "damage", "max_velocity", "control_change", "off_track", "collisions")
+"""Race signals kept per track in an evaluation (the fitness terms of Section 7.5 and more)."""
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@dataclass(frozen=True)
+class PolicyEvaluationConfig:
+    """How one policy evaluation (J of Algorithm 2, Section 7.5) is run."""
+
+    tracks: tuple[str, ...] = THESIS_TRACKS
+    """Tracks each candidate races on; its fitness is the minimum over them."""
+    episode_steps: int = 500
+    """Control steps per race (500 x 0.198 s = 99 s; Section 7.5, see the race README)."""
+    speed_limit_kmh: float | None = 10.0
+    """Speed governor of the car (Section 7.4's 10 km/h); ``None`` switches it off."""
+    normalise_features: bool = True
+    """Feed the RNN the L2-normalised CNN features (True) or the raw ones (False)."""
+    channels_last: bool = True
+    """Run the CNN in ``torch.channels_last`` memory format (same features, faster)."""
+    race_overrides: dict[str, Any] = field(default_factory=dict)
+    """Further :class:`~environment.race.simulator.RaceConfig` fields (e.g. ``supersample``)."""
+
+    def __post_init__(self) -> None:
+        if not self.tracks:
+            raise ValueError("PolicyEvaluationConfig.tracks must name at least one track")
+        if int(self.episode_steps) < 1:
+            raise ValueError(
+                f"PolicyEvaluationConfig.episode_steps = {self.episode_steps}: must be >= 1"
+            )
+
+    def race_config(self) -> RaceConfig:
+        """The :class:`RaceConfig` of every race (episode counted in control steps)."""
+        return dataclasses.replace(
+            RaceConfig(),
+            episode_steps=int(self.episode_steps),
+            episode_unit="control",
+            speed_limit_kmh=self.speed_limit_kmh,
+            **self.race_overrides,
+        )
+
+    def replace(self, **changes: Any) -> PolicyEvaluationConfig:
+        return dataclasses.replace(self, **changes)
+
+
+# --------------------------------------------------------------------------- the policy
+
+
+def control_mapping(outputs: torch.Tensor | np.ndarray) -> np.ndarray:
+    """Section 7.4: RNN outputs ``(..., 3)`` -> actions ``(..., 2)`` = (steering, acceleration).
+
+    steering = (o1 + o2) / 2 clipped to [-1, 1]; acceleration = o3 clipped to [0, 1].
+    """
+    o = np.asarray(outputs, dtype=np.float64)
+    if o.shape[-1] != 3:
+        raise ValueError(f"the RNN has 3 outputs; got an array of shape {o.shape}")
+    steer = np.clip((o[..., 0] + o[..., 1]) / 2.0, -1.0, 1.0)
+    accel = np.clip(o[..., 2], 0.0, 1.0)
+    return np.stack([steer, accel], axis=-1)
+
+
+def prepare_cnn(cnn: CNNCompressor, channels_last: bool = True) -> CNNCompressor:
+    """The frozen compressor in evaluation mode (and ``channels_last`` layout if asked)."""
+    if not isinstance(cnn, CNNCompressor):
+        raise TypeError(
+            f"expected a CNNCompressor (load one with thesis_lib.compressor.load_compressor), "
+            f"got {type(cnn).__name__}"
+        )
+    cnn = cnn.eval().requires_grad_(False)
+    return cnn.to(memory_format=torch.channels_last) if channels_last else cnn
+
+
+def cnn_features(
+    cnn: CNNCompressor, frames: np.ndarray, normalise: bool = True, channels_last: bool = True
+) -> torch.Tensor:
+    """Section 7.3: uint8 frames ``(N, 64, 64)`` -> the RNN's ``(N, 3)`` inputs."""
+    x = images_to_tensor(frames)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        features = _compressor_forward(cnn, x)
+        return normalise_features(features) if normalise else features
+
+
+def _compressor_forward(cnn: CNNCompressor, x: torch.Tensor) -> torch.Tensor:
+    """``cnn(x)`` with each block's max pooling before its ReLU.
+
+    The two commute (ReLU is monotone), so the features are identical; pooling
+    first applies the ReLU to a 9x smaller tensor in the first block, where
+    almost all of the time goes.
+    """
+    layers = list(cnn.layers)
+    h = x
+    for k in range(0, len(layers), 3):
+        conv, pool = layers[k], layers[k + 2]
+        h = F.relu(F.max_pool2d(F.conv2d(h, conv.weight, conv.bias), pool.kernel_size))
+    return h.flatten(1)
+
+
+def _check_population(population: np.ndarray) -> np.ndarray:
+    pop = np.asarray(population, dtype=np.float64)
+    if pop.ndim == 1:
+        pop = pop[None, :]
+    if pop.ndim != 2 or pop.shape[1] != N_PARAMETERS:
+        raise ValueError(
+            f"a controller population must be a (N, {N_PARAMETERS}) matrix of flat RNN "
+            f"vectors (one row per controller), got shape {pop.shape}"
+        )
+    if not np.isfinite(pop).all():
+        row, col = np.argwhere(~np.isfinite(pop))[0]
+        raise ValueError(f"controller population holds a non-finite value at row {row}, gene {col}")
+    return pop
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@dataclass
+class PopulationEvaluation:
+    """Result of one batched policy evaluation of N controllers on T tracks."""
+
+    fitness: np.ndarray
+    """``(N,)`` candidate fitness: the minimum over the tracks."""
+    track_fitness: np.ndarray
+    """``(N, T)`` Section 7.5 fitness of each race."""
+    signals: dict[str, np.ndarray]
+    """Each of :data:`SIGNAL_TERMS` as ``(N, T)`` at the end of the race;
+    ``ever_off_track`` counts the control steps a car ended off the asphalt."""
+    tracks: tuple[str, ...]
+
+
+def evaluate_population(
+    population: np.ndarray,
+    cnn: CNNCompressor,
+    config: PolicyEvaluationConfig = PolicyEvaluationConfig(),
+    *,
+    record: bool = False,
+) -> PopulationEvaluation | tuple[PopulationEvaluation, dict[str, np.ndarray]]:
+    """Policy evaluation of a whole generation as ONE race batch (Algorithm 2's J, batched).
+
+    Car ``t * N + k`` is controller ``k`` on track ``t``. Each control step runs
+    one CNN forward over all ``N * T`` frames, one step of one
+    ``ElmanController(n_controllers=N * T)`` and one ``RaceBatch.step``. With
+    ``record=True`` it also returns the per-step ``poses`` ``(S+1, N*T, 3)``,
+    ``frames`` ``(S+1, N*T, 64, 64)`` (the frame seen before each action; the
+    last one after the race), ``actions`` ``(S, N*T, 2)`` and ``outputs``
+    ``(S, N*T, 3)``.
+    """
+    pop = _check_population(population)
+    n, tracks = pop.shape[0], tuple(config.tracks)
+    cnn = prepare_cnn(cnn, config.channels_last)
+    batch = RaceBatch([t for t in tracks for _ in range(n)], config.race_config())
+    controller = ElmanController(n_controllers=n * len(tracks))
+    controller.load_population(torch.as_tensor(np.tile(pop, (len(tracks), 1))))
+    controller.reset()  # the hidden state is reset at the start of every race
+    frames = batch.reset()
+    off_steps = np.zeros(batch.num_cars, dtype=np.int64)
+    log: dict[str, list[np.ndarray]] = {"poses": [], "frames": [], "actions": [], "outputs": []}
+    steps = config.race_config().episode_control_steps
+    with torch.inference_mode():
+        for _ in range(steps):
+            if record:
+                log["poses"].append(batch.pose.copy())
+                log["frames"].append(frames.copy())
+            features = cnn_features(cnn, frames, config.normalise_features, config.channels_last)
+            outputs = controller(features).numpy()
+            actions = control_mapping(outputs)
+            frames, signals = batch.step(actions, observe=True)
+            off_steps += signals["off_track"]
+            if record:
+                log["actions"].append(actions)
+                log["outputs"].append(outputs.astype(np.float64))
+    if record:
+        log["poses"].append(batch.pose.copy())
+        log["frames"].append(frames.copy())
+    signals = batch.signals()
+    per_track = race_fitness(signals).reshape(len(tracks), n).T
+    kept = {k: np.asarray(signals[k]).reshape(len(tracks), n).T for k in SIGNAL_TERMS}
+    kept["ever_off_track"] = off_steps.reshape(len(tracks), n).T
+    result = PopulationEvaluation(per_track.min(axis=1), per_track, kept, tracks)
+    if record:
+        return result, {k: np.stack(v) for k, v in log.items()}
+    return result
+
+
+class BatchedPolicyEvaluator:
+    """EVALUATE-FITNESS-PARALLEL for Algorithm 2: ``(N, 33) -> (N,)`` min-over-tracks fitness.
+
+    Every call is one :func:`evaluate_population` (one race batch of all cars).
+    ``last`` keeps the most recent :class:`PopulationEvaluation`.
+    """
+
+    def __init__(
+        self, cnn: CNNCompressor, config: PolicyEvaluationConfig = PolicyEvaluationConfig()
+    ) -> None:
+        self.cnn = prepare_cnn(cnn, config.channels_last)
+        self.config = config
+        self.last: PopulationEvaluation | None = None
+
+    def __call__(self, population: np.ndarray) -> np.ndarray:
+        self.last = evaluate_population(population, self.cnn, self.config)
+        return self.last.fitness
+
+
+def _run_episode(env, weights: np.ndarray, cnn, config: PolicyEvaluationConfig, track: str):
+    """One race of one controller on a Gymnasium env (local or remote); returns its info."""
+    controller = ElmanController(n_controllers=1)
+    controller.load_population(torch.as_tensor(weights[None, :]))
+    controller.reset()
+    obs, info = env.reset(seed=0, options={"track": track})
+    with torch.inference_mode():
+        for _ in range(int(config.episode_steps)):
+            features = cnn_features(cnn, obs[None], config.normalise_features, config.channels_last)
+            action = control_mapping(controller(features).numpy())[0]
+            obs, _, _, _, info = env.step(action)
+    return info
+
+
+def evaluate_controller_env(
+    weights: Sequence[float] | np.ndarray,
+    cnn: CNNCompressor | np.ndarray,
+    config: PolicyEvaluationConfig = PolicyEvaluationConfig(),
+) -> float:
+    """Per-controller policy evaluation on local ``PixelRaceEnv`` episodes (one per track).
+
+    The single-environment path (the thesis's one-controller-per-TORCS shape):
+    returns the min-over-tracks fitness. ``cnn`` may be a flat 993-vector so
+    that ``functools.partial(evaluate_controller_env, cnn=vector)`` pickles
+    cheaply for :class:`~thesis_lib.neuroevolution.ProcessPoolEvaluator`.
+    """
+    from environment.race.env import PixelRaceEnv
+    from thesis_lib.flat_params import vector_to_model
+
+    w = _check_population(weights)[0]
+    if not isinstance(cnn, CNNCompressor):
+        cnn = vector_to_model(np.asarray(cnn, dtype=np.float32), CNNCompressor())
+    cnn = prepare_cnn(cnn, config.channels_last)
+    env = PixelRaceEnv(track=config.tracks[0], config=config.race_config())
+    fitness = [
+        float(_run_episode(env, w, cnn, config, track)["fitness"]) for track in config.tracks
+    ]
+    return min(fitness)
+
+
+class RemotePolicyEvaluator:
+    """Policy evaluation over ZeroMQ race servers (Section 5.3.1), for parity with the thesis.
+
+    ``clients`` are :class:`~environment.race.client.RemotePixelRaceEnv`
+    (``RaceServerPool(n, episode_steps=..., speed_limit_kmh=...).clients()``).
+    Each server runs one controller's races at a time; the servers work in
+    parallel, one thread each (a socket is only ever used by its own thread).
+    A dead or silent server raises the client's ``ServerError``/``ServerTimeout``.
+    """
+
+    def __init__(
+        self,
+        clients: Sequence[Any],
+        cnn: CNNCompressor,
+        config: PolicyEvaluationConfig = PolicyEvaluationConfig(),
+    ) -> None:
+        if not clients:
+            raise ValueError("RemotePolicyEvaluator needs at least one race server client")
+        self.clients = list(clients)
+        self.cnn = prepare_cnn(cnn, config.channels_last)
+        self.config = config
+
+    def _serve(self, index: int, rows: list[tuple[int, np.ndarray]], out: np.ndarray) -> None:
+        env = self.clients[index]
+        for k, weights in rows:
+            infos = [
+                _run_episode(env, weights, self.cnn, self.config, t) for t in self.config.tracks
+            ]
+            out[k] = min(float(info["fitness"]) for info in infos)
+
+    def __call__(self, population: np.ndarray) -> np.ndarray:
+        pop = _check_population(population)
+        out = np.full(pop.shape[0], np.nan)
+        shares = [
+            [(k, pop[k]) for k in range(i, pop.shape[0], len(self.clients))]
+            for i in range(len(self.clients))
+        ]
+        with concurrent.futures.ThreadPoolExecutor(len(self.clients)) as pool:
+            for future in [pool.submit(self._serve, i, s, out) for i, s in enumerate(shares)]:
+                future.result()
+        return out
+
+
+# --------------------------------------------------------------------------- one controller
+
+
+@dataclass
+class ControllerRun:
+    """One controller's races (:func:`evaluate_single`), indexed by track name."""
+
+    tracks: tuple[str, ...]
+    fitness: float
+    """Min over the tracks (the candidate's GA fitness)."""
+    track_fitness: dict[str, float]
+    terms: dict[str, dict[str, float]]
+    """Per track: the Section 7.5 terms (distance, damage, max_velocity,
+    control_change) plus off_track (at the end), ever_off_track (steps) and collisions."""
+    poses: dict[str, np.ndarray]
+    """Per track ``(S+1, 3)``: x, y, heading from the start line to the end."""
+    frames: dict[str, np.ndarray]
+    """Per track ``(S+1, 64, 64)`` uint8: what the controller saw."""
+    actions: dict[str, np.ndarray]
+    """Per track ``(S, 2)``: steering and acceleration applied."""
+    outputs: dict[str, np.ndarray]
+    """Per track ``(S, 3)``: the raw RNN outputs."""
+
+    @property
+    def paths(self) -> list[np.ndarray]:
+        """``(S+1, 2)`` positions per track, in ``tracks`` order (for ``figure_5_2``)."""
+        return [self.poses[t][:, :2] for t in self.tracks]
+
+
+def evaluate_single(
+    weights: Sequence[float] | np.ndarray,
+    cnn: CNNCompressor,
+    tracks: Sequence[str] = THESIS_TRACKS,
+    config: PolicyEvaluationConfig | None = None,
+) -> ControllerRun:
+    """Replay one controller on each track and keep its trajectory, frames and signals."""
+    config = (config or PolicyEvaluationConfig()).replace(tracks=tuple(tracks))
+    result, log = evaluate_population(weights, cnn, config, record=True)
+    names = result.tracks
+    terms = {
+        t: {k: float(result.signals[k][0, i]) for k in (*SIGNAL_TERMS, "ever_off_track")}
+        for i, t in enumerate(names)
+    }
+    return ControllerRun(
+        tracks=names,
+        fitness=float(result.fitness[0]),
+        track_fitness={t: float(result.track_fitness[0, i]) for i, t in enumerate(names)},
+        terms=terms,
+        poses={t: log["poses"][:, i] for i, t in enumerate(names)},
+        frames={t: log["frames"][:, i] for i, t in enumerate(names)},
+        actions={t: log["actions"][:, i] for i, t in enumerate(names)},
+        outputs={t: log["outputs"][:, i] for i, t in enumerate(names)},
+    )
+
+
+def builtin_driver_fitness(config: PolicyEvaluationConfig = PolicyEvaluationConfig()) -> dict:
+    """Section 7.5 fitness of the built-in ``PurePursuitDriver`` under the same episode settings.
+
+    Returns ``{track: fitness, ..., "min": min over tracks}``, the reference the
+    evolved controllers are compared with.
+    """
+    from environment.race.driver import PurePursuitDriver
+
+    batch = RaceBatch(list(config.tracks), config.race_config())
+    driver = PurePursuitDriver()
+    for _ in range(config.race_config().episode_control_steps):
+        batch.step(driver.act(batch), observe=False)
+    fitness = batch.fitness()
+    out = {t: float(f) for t, f in zip(config.tracks, fitness)}
+    out["min"] = float(fitness.min())
+    return out
+
+
+# --------------------------------------------------------------------------- Algorithm 2
+
+
+def policy_search_neuroevolution(
+    cnn: CNNCompressor,
+    hyperparameters: NeuroevolutionHyperparameters,
+    config: PolicyEvaluationConfig = PolicyEvaluationConfig(),
+    *,
+    evaluator: Any | None = None,
+    checkpoint_path: str | Path | None = None,
+    resume: bool = False,
+    progress: bool = False,
+    description: str = "policy search",
+) -> NeuroevolutionResult:
+    """POLICY-SEARCH-NEUROEVOLUTION (Algorithm 2): NEUROEVOLUTION over the 33 RNN parameters.
+
+    J is the policy evaluation: a candidate's fitness is its minimum Section
+    7.5 fitness over ``config.tracks``. ``evaluator`` defaults to
+    :class:`BatchedPolicyEvaluator`; pass a :class:`RemotePolicyEvaluator` or a
+    ``ProcessPoolEvaluator(partial(evaluate_controller_env, cnn=..., config=...))``
+    for the per-controller paths. Checkpointing and exact resume are those of
+    :func:`~thesis_lib.neuroevolution.neuroevolution`.
+    """
+    evaluator = evaluator if evaluator is not None else BatchedPolicyEvaluator(cnn, config)
+    return neuroevolution(
+        N_PARAMETERS,
+        evaluator,
+        hyperparameters,
+        checkpoint_path=checkpoint_path,
+        resume=resume,
+        progress=progress,
+        description=description,
+    )
+
+
+def run_configuration_grid(
+    cnn: CNNCompressor,
+    hyperparameters: NeuroevolutionHyperparameters,
+    config: PolicyEvaluationConfig = PolicyEvaluationConfig(),
+    grid: Sequence[tuple[float, int]] = THESIS_GRID,
+    seed: int = 0,
+    checkpoint_dir: str | Path | None = None,
+    progress: bool = False,
+) -> dict[tuple[float, int], NeuroevolutionResult]:
+    """Section 7.6.2: one Algorithm 2 run per (mutation probability, tournament size).
+
+    Run ``i`` uses seed ``sub_seed(seed, i)``; with ``checkpoint_dir`` each run
+    checkpoints to ``rnn_seed<seed>_mutpb<p>_tour<t>.npz`` and resumes from it.
+    """
+    from thesis_lib.compressor import sub_seed
+
+    evaluator = BatchedPolicyEvaluator(cnn, config)
+    results = {}
+    for index, (mutpb, tournament) in enumerate(grid):
+        hp = hyperparameters.replace(
+            mutation_probability=float(mutpb),
+            tournament_size=int(tournament),
+            seed=sub_seed(seed, index),
+        )
+        checkpoint = None
+        if checkpoint_dir is not None:
+            checkpoint = (
+                Path(checkpoint_dir) / f"rnn_seed{seed}_mutpb{mutpb:.2f}_tour{tournament}.npz"
+            )
+        results[(float(mutpb), int(tournament))] = policy_search_neuroevolution(
+            cnn,
+            hp,
+            config,
+            evaluator=evaluator,
+            checkpoint_path=checkpoint,
+            resume=True,
+            progress=progress,
+            description=f"mutpb {mutpb:.2f} tournament {tournament}",
+        )
+    return results
+
+
+def random_search(
+    cnn: CNNCompressor,
+    n_evaluations: int,
+    config: PolicyEvaluationConfig = PolicyEvaluationConfig(),
+    seed: int = 0,
+    bound: float = 1.5,
+) -> tuple[np.ndarray, float]:
+    """Baseline: the best of ``n_evaluations`` controllers drawn uniformly in [-bound, bound]."""
+    population = np.random.default_rng(seed).uniform(-bound, bound, (n_evaluations, N_PARAMETERS))
+    fitness = evaluate_population(population, cnn, config).fitness
+    best = int(np.argmax(fitness))
+    return population[best], float(fitness[best])
