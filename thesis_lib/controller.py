@@ -45,6 +45,7 @@ be large and would saturate the tanh units).
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -94,6 +95,10 @@ class PolicyEvaluationConfig:
     """Feed the RNN the L2-normalised CNN features (True) or the raw ones (False)."""
     channels_last: bool = True
     """Run the CNN in ``torch.channels_last`` memory format (same features, faster)."""
+    threads: int | None = 1
+    """Torch intra-op threads during an evaluation (``None``: leave as is). One, like the
+    race renderer: the per-step tensors are small, and switching the thread count per
+    frame (the renderer uses one) or waiting on busy cores was measured ~10x slower."""
     race_overrides: dict[str, Any] = field(default_factory=dict)
     """Further :class:`~environment.race.simulator.RaceConfig` fields (e.g. ``supersample``)."""
 
@@ -222,7 +227,24 @@ def evaluate_population(
     last one after the race), ``actions`` ``(S, N*T, 2)`` and ``outputs``
     ``(S, N*T, 3)``.
     """
-    pop = _check_population(population)
+    with torch_threads(config.threads):
+        return _evaluate_population(_check_population(population), cnn, config, record)
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int | None):
+    """Run a block with ``torch.set_num_threads(threads)``, restoring the old count after."""
+    previous = torch.get_num_threads()
+    if threads is not None and threads != previous:
+        torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != previous:
+            torch.set_num_threads(previous)
+
+
+def _evaluate_population(pop: np.ndarray, cnn, config: PolicyEvaluationConfig, record: bool):
     n, tracks = pop.shape[0], tuple(config.tracks)
     cnn = prepare_cnn(cnn, config.channels_last)
     batch = RaceBatch([t for t in tracks for _ in range(n)], config.race_config())
@@ -312,9 +334,10 @@ def evaluate_controller_env(
         cnn = vector_to_model(np.asarray(cnn, dtype=np.float32), CNNCompressor())
     cnn = prepare_cnn(cnn, config.channels_last)
     env = PixelRaceEnv(track=config.tracks[0], config=config.race_config())
-    fitness = [
-        float(_run_episode(env, w, cnn, config, track)["fitness"]) for track in config.tracks
-    ]
+    with torch_threads(config.threads):
+        fitness = [
+            float(_run_episode(env, w, cnn, config, track)["fitness"]) for track in config.tracks
+        ]
     return min(fitness)
 
 

@@ -1,0 +1,134 @@
+"""Algorithm 2 (POLICY-SEARCH-NEUROEVOLUTION) on the real race simulator at a tiny scale.
+
+The control mapping of Section 7.4, batched evaluation against one controller at a
+time (local envs and a ZeroMQ race server), the min over the two mirror tracks, the
+real GA with elitism against random search, and exact resume.
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from environment.race.server import RaceServerPool
+from environment.race.simulator import race_fitness
+from thesis_lib.controller import (
+    N_PARAMETERS,
+    BatchedPolicyEvaluator,
+    PolicyEvaluationConfig,
+    RemotePolicyEvaluator,
+    builtin_driver_fitness,
+    control_mapping,
+    evaluate_controller_env,
+    evaluate_population,
+    evaluate_single,
+    policy_search_neuroevolution,
+    random_search,
+)
+from thesis_lib.networks import CNNCompressor
+from thesis_lib.neuroevolution import NeuroevolutionHyperparameters, initial_population
+
+SHORT = PolicyEvaluationConfig(episode_steps=12)
+
+
+@pytest.fixture(scope="module")
+def cnn():
+    torch.manual_seed(3)
+    return CNNCompressor()
+
+
+@pytest.fixture(scope="module")
+def controllers():
+    return np.random.default_rng(5).uniform(-1.5, 1.5, (3, N_PARAMETERS))
+
+
+def test_control_mapping_of_section_7_4():
+    outputs = np.array([[0.2, 0.4, 0.5], [3.0, 1.0, -2.0], [-3.0, -0.5, 7.0], [1.0, -1.0, 1.0]])
+    expected = np.array([[0.3, 0.5], [1.0, 0.0], [-1.0, 1.0], [0.0, 1.0]])
+    np.testing.assert_allclose(control_mapping(outputs), expected)
+    with pytest.raises(ValueError, match="3 outputs"):
+        control_mapping(np.zeros((2, 2)))
+
+
+def test_batched_evaluation_equals_one_controller_at_a_time(cnn, controllers):
+    batched = evaluate_population(controllers, cnn, SHORT)
+    assert batched.track_fitness.shape == (3, 2)
+    for k, weights in enumerate(controllers):
+        single = evaluate_single(weights, cnn, config=SHORT)
+        env_fitness = evaluate_controller_env(weights, cnn, SHORT)
+        # A batch of 6 frames and a batch of 1 round the convolutions differently
+        # (float32), hence the tolerance; the dynamics are the same.
+        np.testing.assert_allclose(
+            [single.track_fitness["track_a"], single.track_fitness["track_b"]],
+            batched.track_fitness[k],
+            atol=1e-3,
+        )
+        assert env_fitness == pytest.approx(batched.fitness[k], abs=1e-3)
+        assert single.poses["track_a"].shape == (SHORT.episode_steps + 1, 3)
+        assert single.frames["track_b"].shape == (SHORT.episode_steps + 1, 64, 64)
+        assert single.actions["track_a"].shape == (SHORT.episode_steps, 2)
+        terms = single.terms["track_a"]
+        assert race_fitness(terms) == pytest.approx(single.track_fitness["track_a"])
+
+
+def test_fitness_is_the_minimum_over_the_two_tracks(cnn, controllers):
+    result = evaluate_population(controllers, cnn, SHORT)
+    np.testing.assert_array_equal(result.fitness, result.track_fitness.min(axis=1))
+    # Random controllers do not drive the mirror tracks identically.
+    assert np.abs(result.track_fitness[:, 0] - result.track_fitness[:, 1]).max() > 1e-6
+    one_track = evaluate_population(controllers, cnn, SHORT.replace(tracks=("track_b",)))
+    np.testing.assert_allclose(one_track.fitness, result.track_fitness[:, 1], atol=1e-9)
+
+
+def test_remote_server_evaluation_equals_batched(cnn, controllers):
+    with RaceServerPool(1, episode_steps=SHORT.episode_steps) as pool:
+        remote = RemotePolicyEvaluator(pool.clients(timeout=10.0), cnn, SHORT)
+        fitness = remote(controllers[:2])
+    batched = evaluate_population(controllers[:2], cnn, SHORT).fitness
+    np.testing.assert_allclose(fitness, batched, atol=1e-3)
+
+
+def test_ga_with_elitism_is_monotone_and_beats_random_search(cnn):
+    config = PolicyEvaluationConfig(episode_steps=20)
+    hp = NeuroevolutionHyperparameters.rnn_thesis(
+        0.2, 3, population_size=10, generations=5, elitism=1, seed=2
+    )
+    result = policy_search_neuroevolution(cnn, hp, config)
+    best = result.logbook_frame()["max"].to_numpy()
+    assert np.all(np.diff(best) >= 0)
+    evaluations = int(result.logbook_frame()["nevals"].sum())
+    _, random_best = random_search(cnn, evaluations, config, seed=99)
+    assert result.best_fitness > random_best
+    again = evaluate_population(result.best_individual, cnn, config).fitness[0]
+    assert again == pytest.approx(result.best_fitness, abs=1e-9)
+
+
+def test_same_seed_same_logbook_and_resume_is_exact(cnn, tmp_path):
+    config = PolicyEvaluationConfig(episode_steps=8)
+    hp = NeuroevolutionHyperparameters.rnn_thesis(0.2, 2, population_size=6, generations=3)
+    full = policy_search_neuroevolution(cnn, hp, config)
+    again = policy_search_neuroevolution(cnn, hp, config)
+    assert list(full.logbook) == list(again.logbook)
+    checkpoint = tmp_path / "rnn.npz"
+    policy_search_neuroevolution(cnn, hp.replace(generations=1), config, checkpoint_path=checkpoint)
+    resumed = policy_search_neuroevolution(cnn, hp, config, checkpoint_path=checkpoint, resume=True)
+    assert resumed.resumed_from_generation == 1
+    assert list(resumed.logbook) == list(full.logbook)
+    np.testing.assert_array_equal(resumed.best_individual, full.best_individual)
+
+
+def test_evaluator_interface_and_errors(cnn):
+    evaluator = BatchedPolicyEvaluator(cnn, SHORT)
+    population = initial_population(N_PARAMETERS, NeuroevolutionHyperparameters(seed=1))[:4]
+    assert evaluator(population).shape == (4,)
+    with pytest.raises(ValueError, match=r"\(N, 33\)"):
+        evaluator(np.zeros((2, 32)))
+    bad = population.copy()
+    bad[1, 7] = np.nan
+    with pytest.raises(ValueError, match="row 1, gene 7"):
+        evaluator(bad)
+
+
+def test_builtin_driver_reference():
+    reference = builtin_driver_fitness(PolicyEvaluationConfig(episode_steps=50))
+    assert reference["track_a"] == pytest.approx(reference["track_b"], abs=1e-6)
+    assert 20 < reference["min"] < 60  # about 28 m at <= 10 km/h in 9.9 s, plus 0.2 * 10
