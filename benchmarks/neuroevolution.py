@@ -8,9 +8,18 @@ the whole population through one stacked network. Both are measured in the same
 run, interleaved, and the best of several repeats is reported, with the
 speed-up. The two fitness vectors are also checked to agree.
 
-Run: ``PYTHONPATH=. python benchmarks/neuroevolution.py [--repeats 5] [--threads N]``.
-Further sections (e.g. the RNN controller's race evaluation) register
-themselves in ``SECTIONS``.
+Section "rnn": one generation of Algorithm 2 (Section 7.6.2) -- 96 RNN
+controllers, each racing once on both mirror tracks -- evaluated (a) one
+controller at a time on single ``PixelRaceEnv`` episodes (the thesis's
+one-controller-per-TORCS shape, without the network hops) and (b) as ONE
+``RaceBatch`` of 192 cars with one CNN forward per control step
+(:func:`thesis_lib.controller.evaluate_population`). Both sides race the same
+``--steps`` control steps (default 50, so the per-controller side finishes in
+a couple of minutes); the output also scales both times to the thesis's 500
+steps (linear: every control step costs the same) and checks the fitness agrees.
+
+Run: ``PYTHONPATH=. python benchmarks/neuroevolution.py [--repeats 5] [--threads N]
+[--only cnn|rnn] [--steps 50] [--cnn results/quick/best_cnn.pt]``.
 """
 
 from __future__ import annotations
@@ -86,7 +95,65 @@ def bench_cnn(repeats: int, population_size: int = 100) -> dict[str, float]:
     return {"loop_s": t_loop, "batched_s": t_batched, "speedup": t_loop / t_batched}
 
 
-SECTIONS: dict[str, Callable[[int], dict[str, float]]] = {"cnn": bench_cnn}
+def bench_rnn(
+    repeats: int, steps: int = 50, cnn_path: str | None = None, population_size: int = 96
+) -> dict[str, float]:
+    from thesis_lib.compressor import load_compressor
+    from thesis_lib.controller import (
+        N_PARAMETERS as RNN_PARAMETERS,
+    )
+    from thesis_lib.controller import (
+        PolicyEvaluationConfig,
+        evaluate_controller_env,
+        evaluate_population,
+    )
+
+    if cnn_path:
+        cnn, source = load_compressor(cnn_path), cnn_path
+    else:
+        torch.manual_seed(0)
+        cnn, source = CNNCompressor(), "a random CNN (pass --cnn for an evolved one)"
+    config = PolicyEvaluationConfig(episode_steps=steps)
+    population = np.random.default_rng(0).uniform(-1.5, 1.5, (population_size, RNN_PARAMETERS))
+
+    def loop() -> np.ndarray:
+        return np.array([evaluate_controller_env(w, cnn, config) for w in population])
+
+    def batched() -> np.ndarray:
+        return evaluate_population(population, cnn, config).fitness
+
+    evaluate_population(population[:2], cnn, config)  # warm-up (track textures, torch)
+    t_loop = t_batched = float("inf")
+    for _ in range(max(1, repeats // 3)):  # the loop is slow; interleaved, best of a few
+        t, fit_loop = _best_time(loop, 1)
+        t_loop = min(t_loop, t)
+        t, fit_batched = _best_time(batched, 1)
+        t_batched = min(t_batched, t)
+    agree = float(np.max(np.abs(fit_loop - fit_batched)))
+    scale = 500 / steps
+    cars = population_size * len(config.tracks)
+    print(
+        f"[rnn] one generation: {population_size} controllers x {len(config.tracks)} tracks = "
+        f"{cars} races of {steps} control steps (both sides the same steps), CNN: {source}, "
+        f"best of {max(1, repeats // 3)}"
+    )
+    print(f"[rnn]   per-controller PixelRaceEnv episodes  : {t_loop:8.2f} s")
+    print(f"[rnn]   batched (one RaceBatch of {cars} cars)  : {t_batched:8.2f} s")
+    print(
+        f"[rnn]   speed-up                              : {t_loop / t_batched:8.1f}x (goal >= 10x)"
+    )
+    print(
+        f"[rnn]   scaled to 500 control steps (x{scale:.1f})    : per-controller {t_loop * scale:.1f} s, "
+        f"batched {t_batched * scale:.1f} s per generation (thesis-scale goal < 3 s)"
+    )
+    print(f"[rnn]   max |fitness difference|              : {agree:.2e}")
+    return {"loop_s": t_loop, "batched_s": t_batched, "speedup": t_loop / t_batched}
+
+
+SECTIONS: dict[str, Callable[[argparse.Namespace], dict[str, float]]] = {
+    "cnn": lambda args: bench_cnn(args.repeats),
+    "rnn": lambda args: bench_rnn(args.repeats, args.steps, args.cnn),
+}
 
 
 def main() -> None:
@@ -94,12 +161,16 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     parser.add_argument("--only", choices=sorted(SECTIONS), default=None)
+    parser.add_argument(
+        "--steps", type=int, default=50, help="control steps per race in the rnn section"
+    )
+    parser.add_argument("--cnn", default=None, help="evolved compressor (.pt/.npy) for rnn")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     for name, section in SECTIONS.items():
         if args.only in (None, name):
-            section(args.repeats)
+            section(args)
 
 
 if __name__ == "__main__":
