@@ -132,3 +132,35 @@ def test_builtin_driver_reference():
     reference = builtin_driver_fitness(PolicyEvaluationConfig(episode_steps=50))
     assert reference["track_a"] == pytest.approx(reference["track_b"], abs=1e-6)
     assert 20 < reference["min"] < 60  # about 28 m at <= 10 km/h in 9.9 s, plus 0.2 * 10
+
+
+def test_controller_figures(cnn, controllers):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from thesis_lib.plots.controller import (
+        control_signals,
+        controller_paths,
+        drive_animation,
+        figure_7_4,
+        frame_strip,
+    )
+
+    run = evaluate_single(controllers[0], cnn, config=SHORT)
+    assert len(run.paths) == 2 and run.paths[0].shape == (SHORT.episode_steps + 1, 2)
+    frame = pd.DataFrame({"max": [1.0, 2.0], "mean": [0.5, 1.0]}, index=[0, 1])
+    fig = figure_7_4({(0.02, 2): frame, (0.2, 10): frame}, {(0.2, 10): 330.7}, 5.0)
+    assert len(fig.axes) == 2
+    labels = [[line.get_label() for line in ax.lines] for ax in fig.axes]
+    assert "thesis" in labels[1] and "thesis" not in labels[0]
+    assert all("built-in driver" in names for names in labels)
+    assert len(controller_paths(run).axes) == 2
+    assert len(frame_strip(run, n_frames=4).axes) == 8
+    signals = control_signals(run)
+    np.testing.assert_allclose(signals.axes[0].lines[0].get_ydata(), run.actions["track_a"][:, 0])
+    anim = drive_animation(run, every=4)
+    assert "<script" in anim.to_jshtml()
+    plt.close("all")
