@@ -83,6 +83,8 @@ def test_remote_server_evaluation_equals_batched(cnn, controllers):
     with RaceServerPool(1, episode_steps=SHORT.episode_steps) as pool:
         remote = RemotePolicyEvaluator(pool.clients(timeout=10.0), cnn, SHORT)
         fitness = remote(controllers[:2])
+        with pytest.raises(ValueError, match="speed_limit_kmh"):
+            RemotePolicyEvaluator(pool.clients(), cnn, SHORT.replace(speed_limit_kmh=None))
     batched = evaluate_population(controllers[:2], cnn, SHORT).fitness
     np.testing.assert_allclose(fitness, batched, atol=1e-3)
 

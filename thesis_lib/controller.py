@@ -47,6 +47,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import dataclasses
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -362,6 +363,28 @@ class RemotePolicyEvaluator:
         self.clients = list(clients)
         self.cnn = prepare_cnn(cnn, config.channels_last)
         self.config = config
+        for index, client in enumerate(self.clients):
+            self._check_server_config(index, client)
+
+    def _check_server_config(self, index: int, client: Any) -> None:
+        """Refuse a server whose car or timing differs from ``config`` (its races would differ)."""
+        connection = getattr(client, "_conn", None)
+        if connection is None:
+            return  # not a RemotePixelRaceEnv; nothing to ask
+        reply, _ = connection.request({"cmd": "config"})
+        served = reply["config"]
+        wanted = json.loads(json.dumps(dataclasses.asdict(self.config.race_config()), default=str))
+        keys = ("physics_dt", "physics_steps_per_control", "speed_limit_kmh", "image_size", "car")
+        differ = [k for k in keys if served.get(k) != wanted.get(k)]
+        if differ:
+            listed = ", ".join(
+                f"{k}: server {served.get(k)!r} vs {wanted.get(k)!r}" for k in differ
+            )
+            raise ValueError(
+                f"race server {index} ({getattr(client, 'endpoint', '?')}) runs another race "
+                f"configuration ({listed}); start the pool with the same RaceConfig fields, e.g. "
+                f"RaceServerPool(n, speed_limit_kmh={self.config.speed_limit_kmh!r})"
+            )
 
     def _serve(self, index: int, rows: list[tuple[int, np.ndarray]], out: np.ndarray) -> None:
         env = self.clients[index]
