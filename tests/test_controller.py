@@ -166,3 +166,19 @@ def test_controller_figures(cnn, controllers):
     anim = drive_animation(run, every=4)
     assert "<script" in anim.to_jshtml()
     plt.close("all")
+
+
+def test_fast_cnn_forward_gives_the_networks_features():
+    from thesis_lib.compressor import images_to_tensor
+    from thesis_lib.controller import cnn_features, prepare_cnn
+
+    torch.manual_seed(8)
+    model = CNNCompressor()
+    frames = np.random.default_rng(0).integers(0, 256, (70, 64, 64), dtype=np.uint8)
+    with torch.no_grad():
+        expected = model(images_to_tensor(frames))
+    assert (expected > 0).float().mean() > 0.2  # a network whose features are not all zero
+    for channels_last in (True, False):
+        got = cnn_features(prepare_cnn(model, channels_last), frames, normalise=False)
+        np.testing.assert_allclose(got.numpy(), expected.numpy(), rtol=1e-5, atol=1e-4)
+    assert next(model.parameters()).is_contiguous()  # the caller's network is not changed

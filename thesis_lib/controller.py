@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import copy
 import dataclasses
 import json
 from collections.abc import Sequence
@@ -95,7 +96,8 @@ class PolicyEvaluationConfig:
     normalise_features: bool = True
     """Feed the RNN the L2-normalised CNN features (True) or the raw ones (False)."""
     channels_last: bool = True
-    """Run the CNN in ``torch.channels_last`` memory format (same features, faster)."""
+    """Run the CNN's blocks 2-4 in ``torch.channels_last`` memory format (same features,
+    faster); block 1 is always a channels-last patch product (see ``_compressor_forward``)."""
     threads: int | None = 1
     """Torch intra-op threads during an evaluation (``None``: leave as is). One, like the
     race renderer: the per-step tensors are small, and switching the thread count per
@@ -142,13 +144,13 @@ def control_mapping(outputs: torch.Tensor | np.ndarray) -> np.ndarray:
 
 
 def prepare_cnn(cnn: CNNCompressor, channels_last: bool = True) -> CNNCompressor:
-    """The frozen compressor in evaluation mode (and ``channels_last`` layout if asked)."""
+    """A frozen copy of the compressor in evaluation mode (``channels_last`` weights if asked)."""
     if not isinstance(cnn, CNNCompressor):
         raise TypeError(
             f"expected a CNNCompressor (load one with thesis_lib.compressor.load_compressor), "
             f"got {type(cnn).__name__}"
         )
-    cnn = cnn.eval().requires_grad_(False)
+    cnn = copy.deepcopy(cnn).eval().requires_grad_(False)  # the caller's module is left as is
     return cnn.to(memory_format=torch.channels_last) if channels_last else cnn
 
 
@@ -164,17 +166,49 @@ def cnn_features(
         return normalise_features(features) if normalise else features
 
 
-def _compressor_forward(cnn: CNNCompressor, x: torch.Tensor) -> torch.Tensor:
-    """``cnn(x)`` with each block's max pooling before its ReLU.
+def _compressor_forward(cnn: CNNCompressor, x: torch.Tensor, chunk: int = 64) -> torch.Tensor:
+    """``cnn(x)`` for single-channel ``(N, 1, H, W)`` frames, computed faster, same features.
 
-    The two commute (ReLU is monotone), so the features are identical; pooling
-    first applies the ReLU to a 9x smaller tensor in the first block, where
-    almost all of the time goes.
+    Nearly all the time goes into the first block (2x2 conv with 10 filters on
+    64x64, max pool 3). It is done here as one matrix product of each pixel's
+    2x2 patch with the 10 filters, channels last, followed by the 3x3 max
+    pooling as element-wise maxima of strided views, ``chunk`` frames at a
+    time (about 30 % faster than a channels-last ``conv2d`` + ``max_pool2d``
+    on this machine). Every block pools before its ReLU: they commute (ReLU
+    is monotone), and the ReLU then runs on a 9x smaller tensor.
     """
     layers = list(cnn.layers)
-    h = x
-    for k in range(0, len(layers), 3):
-        conv, pool = layers[k], layers[k + 2]
+    conv, pool = layers[0], layers[2].kernel_size
+    k = conv.kernel_size[0]
+    n, _, height, width = x.shape
+    oh, ow = (height - k + 1) // pool, (width - k + 1) // pool
+    weight = conv.weight.reshape(conv.out_channels, k * k).T.contiguous()
+    parts = []
+    for start in range(0, n, chunk):
+        img = x[start : start + chunk, 0]
+        m = img.shape[0]
+        patches = torch.stack(
+            [
+                img[:, dy : dy + oh * pool, dx : dx + ow * pool]
+                for dy in range(k)
+                for dx in range(k)
+            ],
+            dim=-1,
+        )  # (m, oh*pool, ow*pool, k*k)
+        out = (patches.reshape(-1, k * k) @ weight).reshape(m, oh, pool, ow * pool, -1)
+        rows = out[:, :, 0]
+        for r in range(1, pool):
+            rows = torch.maximum(rows, out[:, :, r])
+        cols = rows.reshape(m, oh, ow, pool, -1)
+        pooled = cols[:, :, :, 0]
+        for c in range(1, pool):
+            pooled = torch.maximum(pooled, cols[:, :, :, c])
+        parts.append(pooled)
+    # (n, oh, ow, 10) viewed as NCHW: a channels-last tensor, which the small
+    # convolutions that follow run fastest on.
+    h = F.relu(torch.cat(parts) + conv.bias).permute(0, 3, 1, 2)
+    for i in range(3, len(layers), 3):
+        conv, pool = layers[i], layers[i + 2]
         h = F.relu(F.max_pool2d(F.conv2d(h, conv.weight, conv.bias), pool.kernel_size))
     return h.flatten(1)
 
