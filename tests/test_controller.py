@@ -55,14 +55,12 @@ def test_batched_evaluation_equals_one_controller_at_a_time(cnn, controllers):
     for k, weights in enumerate(controllers):
         single = evaluate_single(weights, cnn, config=SHORT)
         env_fitness = evaluate_controller_env(weights, cnn, SHORT)
-        # A batch of 6 frames and a batch of 1 round the convolutions differently
-        # (float32), hence the tolerance; the dynamics are the same.
-        np.testing.assert_allclose(
+        # Bit for bit: a candidate's fitness does not depend on its batch-mates.
+        np.testing.assert_array_equal(
             [single.track_fitness["track_a"], single.track_fitness["track_b"]],
             batched.track_fitness[k],
-            atol=1e-3,
         )
-        assert env_fitness == pytest.approx(batched.fitness[k], abs=1e-3)
+        assert env_fitness == batched.fitness[k]
         assert single.poses["track_a"].shape == (SHORT.episode_steps + 1, 3)
         assert single.frames["track_b"].shape == (SHORT.episode_steps + 1, 64, 64)
         assert single.actions["track_a"].shape == (SHORT.episode_steps, 2)
@@ -86,7 +84,7 @@ def test_remote_server_evaluation_equals_batched(cnn, controllers):
         with pytest.raises(ValueError, match="speed_limit_kmh"):
             RemotePolicyEvaluator(pool.clients(), cnn, SHORT.replace(speed_limit_kmh=None))
     batched = evaluate_population(controllers[:2], cnn, SHORT).fitness
-    np.testing.assert_allclose(fitness, batched, atol=1e-3)
+    np.testing.assert_array_equal(fitness, batched)
 
 
 def test_ga_with_elitism_is_monotone_and_beats_random_search(cnn):
@@ -182,3 +180,6 @@ def test_fast_cnn_forward_gives_the_networks_features():
         got = cnn_features(prepare_cnn(model, channels_last), frames, normalise=False)
         np.testing.assert_allclose(got.numpy(), expected.numpy(), rtol=1e-5, atol=1e-4)
     assert next(model.parameters()).is_contiguous()  # the caller's network is not changed
+    fast = prepare_cnn(model)
+    one_by_one = torch.cat([cnn_features(fast, frames[i : i + 1]) for i in range(len(frames))])
+    np.testing.assert_array_equal(cnn_features(fast, frames).numpy(), one_by_one.numpy())

@@ -206,11 +206,18 @@ def _compressor_forward(cnn: CNNCompressor, x: torch.Tensor, chunk: int = 64) ->
         parts.append(pooled)
     # (n, oh, ow, 10) viewed as NCHW: a channels-last tensor, which the small
     # convolutions that follow run fastest on.
-    h = F.relu(torch.cat(parts) + conv.bias).permute(0, 3, 1, 2)
+    # Blocks 2-4 run in float64: a float32 convolution's rounding depends on the batch
+    # size, and a controller's race is chaotic enough that a 1e-7 change of its
+    # features can send it into a wall hundreds of steps later. In float64 the
+    # features (rounded back to float32) are the same whether a frame is evaluated
+    # alone or among 192 (tests/test_controller.py checks it), so a candidate's
+    # fitness does not depend on which other candidates share its batch.
+    h = F.relu(torch.cat(parts) + conv.bias).permute(0, 3, 1, 2).double()
     for i in range(3, len(layers), 3):
         conv, pool = layers[i], layers[i + 2]
-        h = F.relu(F.max_pool2d(F.conv2d(h, conv.weight, conv.bias), pool.kernel_size))
-    return h.flatten(1)
+        h = F.conv2d(h, conv.weight.double(), conv.bias.double())
+        h = F.relu(F.max_pool2d(h, pool.kernel_size))
+    return h.flatten(1).float()
 
 
 def _check_population(population: np.ndarray) -> np.ndarray:
