@@ -76,3 +76,25 @@ def test_notebook_over_its_time_limit_is_stopped(tmp_path):
     nb = _notebook(tmp_path / "09_slow.ipynb", "import time\ntime.sleep(600)")
     with pytest.raises(NotebookFailed, match="timed out|Timeout|timeout"):
         run_notebook(nb, "quick", 0, tmp_path / "out", timeout_s=20)
+
+
+def test_report_lists_every_thesis_item_as_produced_with_real_figures(quick_results):
+    """Issue 7: the quick run produces every registry item, and no figure is blank."""
+    import numpy as np
+    from PIL import Image
+
+    from thesis_lib.registry import REGISTRY
+
+    results_dir, _ = quick_results
+    report = (results_dir / "REPORT.md").read_text()
+    assert "MISSING" not in report, "the quick run left thesis items missing"
+    assert (results_dir / "REPORT.html").exists()
+    for entry in REGISTRY.values():
+        assert f"## {entry.key}." in report
+        for name in entry.files:
+            assert (results_dir / name).exists(), f"{entry.key}: {name} was not produced"
+        if entry.kind == "figure":
+            with Image.open(results_dir / entry.files[0]) as image:
+                assert image.format == "PNG"
+                pixels = np.asarray(image.convert("L"), dtype=float)
+            assert pixels.var() > 25.0, f"{entry.key}: the figure is (nearly) blank"

@@ -16,7 +16,15 @@ from torch import nn
 
 from thesis_lib.networks import QNetwork
 
-ARCHITECTURE_COLUMNS = ["Layer", "Input", "Output", "Filter Width", "Filters", "Stride", "Parameters"]
+ARCHITECTURE_COLUMNS = [
+    "Layer",
+    "Input",
+    "Output",
+    "Filter Width",
+    "Filters",
+    "Stride",
+    "Parameters",
+]
 NOT_APPLICABLE = "-"
 
 _LABELS: dict[type[nn.Module], str] = {
@@ -94,7 +102,9 @@ def architecture(model: nn.Module, activation_label: str | None = None) -> pd.Da
             width = _pair(module.kernel_size)[0]
         n_params = sum(p.numel() for p in module.parameters(recurse=False))
         numbered = label if label == "Flatten" else f"{label} {counters[label]}"
-        rows.append([numbered, shape_in, shape_out, width, filters, stride, n_params or NOT_APPLICABLE])
+        rows.append(
+            [numbered, shape_in, shape_out, width, filters, stride, n_params or NOT_APPLICABLE]
+        )
     return pd.DataFrame(rows, columns=ARCHITECTURE_COLUMNS)
 
 
@@ -136,7 +146,9 @@ def to_markdown(frame: pd.DataFrame, float_format: str = "{:.4g}") -> str:
 
     header = [str(c) for c in frame.columns]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    lines += [
+        "| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)
+    ]
     return "\n".join(lines) + "\n"
 
 
