@@ -183,3 +183,19 @@ def test_fast_cnn_forward_gives_the_networks_features():
     fast = prepare_cnn(model)
     one_by_one = torch.cat([cnn_features(fast, frames[i : i + 1]) for i in range(len(frames))])
     np.testing.assert_array_equal(cnn_features(fast, frames).numpy(), one_by_one.numpy())
+
+
+def test_grid_checkpoints_are_tied_to_the_cnn_they_were_made_with(cnn, tmp_path):
+    """Re-running notebook 01 gives another CNN; its RNN runs must not resume the old ones."""
+    from thesis_lib.controller import run_configuration_grid
+
+    config = PolicyEvaluationConfig(episode_steps=6)
+    hp = NeuroevolutionHyperparameters.rnn_thesis(0.2, 2, population_size=4, generations=1)
+    torch.manual_seed(5)
+    other_cnn = CNNCompressor()
+    first = run_configuration_grid(cnn, hp, config, grid=[(0.2, 2)], checkpoint_dir=tmp_path)
+    assert len(list(tmp_path.glob("rnn_seed0_mutpb0.20_tour2_*.npz"))) == 1
+    resumed = run_configuration_grid(cnn, hp, config, grid=[(0.2, 2)], checkpoint_dir=tmp_path)
+    assert resumed[(0.2, 2)].logbook_frame().equals(first[(0.2, 2)].logbook_frame())
+    run_configuration_grid(other_cnn, hp, config, grid=[(0.2, 2)], checkpoint_dir=tmp_path)
+    assert len(list(tmp_path.glob("rnn_seed0_mutpb0.20_tour2_*.npz"))) == 2

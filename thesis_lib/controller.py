@@ -48,6 +48,7 @@ import concurrent.futures
 import contextlib
 import copy
 import dataclasses
+import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -60,6 +61,7 @@ import torch.nn.functional as F
 
 from environment.race.simulator import RaceBatch, RaceConfig, race_fitness
 from thesis_lib.compressor import images_to_tensor, normalise_features
+from thesis_lib.flat_params import model_to_vector
 from thesis_lib.networks import CNNCompressor, ElmanController
 from thesis_lib.neuroevolution import (
     NeuroevolutionHyperparameters,
@@ -556,6 +558,13 @@ def policy_search_neuroevolution(
     )
 
 
+def evaluation_fingerprint(cnn: CNNCompressor, config: PolicyEvaluationConfig) -> str:
+    """A short hash of the CNN's weights and the evaluation config."""
+    digest = hashlib.sha256(model_to_vector(cnn).tobytes())
+    digest.update(repr(config).encode())
+    return digest.hexdigest()[:10]
+
+
 def run_configuration_grid(
     cnn: CNNCompressor,
     hyperparameters: NeuroevolutionHyperparameters,
@@ -568,11 +577,16 @@ def run_configuration_grid(
     """Section 7.6.2: one Algorithm 2 run per (mutation probability, tournament size).
 
     Run ``i`` uses seed ``sub_seed(seed, i)``; with ``checkpoint_dir`` each run
-    checkpoints to ``rnn_seed<seed>_mutpb<p>_tour<t>.npz`` and resumes from it.
+    checkpoints to ``rnn_seed<seed>_mutpb<p>_tour<t>_<tag>.npz`` and resumes from
+    it. ``<tag>`` fingerprints the frozen CNN's weights and the evaluation
+    config (:func:`evaluation_fingerprint`): a fitness only means something for
+    the compressor and races it was measured with, so a run made with another
+    CNN (e.g. after re-running notebook 01) starts afresh instead of resuming.
     """
     from thesis_lib.compressor import sub_seed
 
     evaluator = BatchedPolicyEvaluator(cnn, config)
+    tag = evaluation_fingerprint(cnn, config)
     results = {}
     for index, (mutpb, tournament) in enumerate(grid):
         hp = hyperparameters.replace(
@@ -582,9 +596,8 @@ def run_configuration_grid(
         )
         checkpoint = None
         if checkpoint_dir is not None:
-            checkpoint = (
-                Path(checkpoint_dir) / f"rnn_seed{seed}_mutpb{mutpb:.2f}_tour{tournament}.npz"
-            )
+            name = f"rnn_seed{seed}_mutpb{mutpb:.2f}_tour{tournament}_{tag}.npz"
+            checkpoint = Path(checkpoint_dir) / name
         results[(float(mutpb), int(tournament))] = policy_search_neuroevolution(
             cnn,
             hp,
