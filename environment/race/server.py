@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import atexit
-import ctypes
 import json
 import os
 import select
@@ -37,19 +36,10 @@ from typing import Self
 import numpy as np
 import zmq
 
+from environment.lifecycle import die_with_parent
 from environment.wire import WireError, decode, encode
 
 PARENT_CHECK_SECONDS = 0.5
-
-
-def _die_with_parent() -> None:
-    """Ask Linux to SIGTERM this process when its parent exits (no-op elsewhere)."""
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL("libc.so.6", use_errno=True)
-            libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
-        except OSError:
-            pass
 
 
 def _jsonable(info: dict) -> dict:
@@ -66,7 +56,7 @@ def serve(parent_pid: int, host: str = "127.0.0.1", config_json: str = "{}") -> 
     from environment.race.env import PixelRaceEnv
     from environment.race.tracks import builtin_tracks
 
-    _die_with_parent()
+    die_with_parent()
     if os.getppid() != parent_pid:
         return  # the parent died before we got going
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))

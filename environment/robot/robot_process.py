@@ -31,7 +31,6 @@ exit with status 3 and a message on stderr.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import math
 import os
 import signal
@@ -41,6 +40,7 @@ import time
 import numpy as np
 import zmq
 
+from environment.lifecycle import die_with_parent
 from environment.robot.protocol import (
     DEFAULT_FRAME_ADDRESS,
     DEFAULT_STEP_ADDRESS,
@@ -58,12 +58,7 @@ EXIT_STOPPED, EXIT_SERVER_SILENT, EXIT_PARENT_GONE, EXIT_PROTOCOL = 0, 3, 4, 5
 def watch_parent() -> int:
     """Ask the kernel for SIGTERM when the parent dies; returns the parent's pid."""
     parent = os.getppid()
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL("libc.so.6", use_errno=True)
-            libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
-        except OSError:
-            pass  # the getppid() polling below still catches an orphaned robot
+    die_with_parent()
     if os.getppid() != parent:  # the parent died before prctl took effect
         sys.exit(EXIT_PARENT_GONE)
     return parent
