@@ -40,7 +40,6 @@ import dataclasses
 import io
 import json
 import multiprocessing
-import os
 import random
 import time
 from collections.abc import Callable, Sequence
@@ -55,6 +54,7 @@ from deap import base, creator, tools
 from deap.algorithms import varAnd
 from tqdm import tqdm
 
+from thesis_lib.files import atomic_write_bytes
 from thesis_lib.seeding import seed_everything
 
 FITNESS_CLASS = "NeuroevolutionFitnessMax"
@@ -427,12 +427,7 @@ def save_checkpoint(path: str | Path, state: _State, hp: NeuroevolutionHyperpara
     }
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as handle:
-        handle.write(buffer.getvalue())
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_checkpoint(path: str | Path) -> tuple[_State, dict[str, Any]]:

@@ -69,8 +69,8 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import io
 import math
-import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -82,6 +82,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from thesis_lib.data.experience import ACTION_NAMES, Transitions
+from thesis_lib.files import atomic_write_bytes
 from thesis_lib.networks import N_ACTIONS, QNetwork, preprocess_frames
 from thesis_lib.seeding import seed_everything
 
@@ -728,10 +729,9 @@ class FittedQ:
 
 
 def _atomic_save(payload: dict[str, Any], path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 # ---------------------------------------------------------------------------

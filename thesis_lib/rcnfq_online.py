@@ -43,7 +43,6 @@ fit's number, so no stage depends on RNG state left behind by an earlier one.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import time
@@ -56,6 +55,7 @@ import torch
 from tqdm.auto import tqdm
 
 from thesis_lib.data.experience import Episode, ExperienceSet, load_experience, write_experience
+from thesis_lib.files import atomic_write_bytes
 from thesis_lib.rcnfq import FitHistory, FittedQ, RCNFQHyperparameters, preset, select_action
 
 PROGRESS = "progress.json"
@@ -341,9 +341,7 @@ def _stages(config: OnlineConfig) -> list[tuple[str, int]]:
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
 
 
 def run_episode(
