@@ -17,7 +17,7 @@ from thesis_lib.compressor import (
     single_fitness,
 )
 from thesis_lib.data.images import synthetic_road_images as road_images
-from thesis_lib.flat_params import model_to_vector
+from thesis_lib.flat_params import model_to_vector, vector_to_model
 from thesis_lib.networks import CNNCompressor
 
 
@@ -156,3 +156,21 @@ def test_fitness_ceiling_is_exact_for_three_images_and_near_one_for_forty():
     assert fitness_ceiling(3, restarts=1, steps=400) == pytest.approx(2 * np.sqrt(2), abs=1e-3)
     forty = fitness_ceiling(40, restarts=1, steps=1000)
     assert 0.9 < forty < 1.1  # far below the thesis's 1.30 (see notebook 01)
+
+
+def test_without_the_last_relu_features_match_the_network_without_relu_4(images):
+    """The hypothesis-check variant drops exactly ReLU 4 of Table 7.1, nothing else."""
+    population = np.random.default_rng(3).uniform(-1.5, 1.5, (4, N_PARAMETERS))
+    variant = batched_features(population, images, final_relu=False)
+    published = batched_features(population, images)
+    assert (variant < 0).any() and (published >= 0).all()
+    for k, vector in enumerate(population):
+        model = CNNCompressor()
+        vector_to_model(vector, model)
+        layers = list(model.layers)
+        del layers[-2]  # ReLU 4
+        with torch.no_grad():
+            expected = torch.nn.Sequential(*layers)(images).flatten(1)
+        torch.testing.assert_close(variant[k], expected, rtol=1e-5, atol=1e-5)
+    objective = CompressorObjective(images, final_relu=False)
+    assert objective(population).shape == (4,)

@@ -170,15 +170,20 @@ def _first_layer(
     return pooled.reshape(x.shape[0], ph, pw, w_t.shape[1]).permute(0, 3, 1, 2)
 
 
-def _forward_chunk(pop: torch.Tensor, x: torch.Tensor, chunk_elements: int) -> torch.Tensor:
+def _forward_chunk(
+    pop: torch.Tensor, x: torch.Tensor, chunk_elements: int, final_relu: bool = True
+) -> torch.Tensor:
     n = pop.shape[0]
     layers = _unpack(pop)
     (weight, bias), pool = layers[0], _CONVS[0][3]
     h = _first_layer(x, weight, bias, pool, chunk_elements)
-    for (weight, bias), (_, _, _, pool) in zip(layers[1:], _CONVS[1:]):
+    last = len(layers) - 1
+    for index, ((weight, bias), (_, _, _, pool)) in enumerate(zip(layers[1:], _CONVS[1:]), 1):
         h = F.conv2d(h, weight, bias, groups=n)
         # ReLU and max pooling commute (ReLU is monotone); pooling first is cheaper.
-        h = F.relu(F.max_pool2d(h, pool))
+        h = F.max_pool2d(h, pool)
+        if index < last or final_relu:
+            h = F.relu(h)
     return h.reshape(x.shape[0], n, _CONVS[-1][1]).transpose(0, 1)
 
 
@@ -186,6 +191,7 @@ def batched_features(
     population: np.ndarray | torch.Tensor,
     images: torch.Tensor,
     chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
+    final_relu: bool = True,
 ) -> torch.Tensor:
     """Raw CNN features of every individual on every image: ``(N, n_images, 3)``.
 
@@ -194,7 +200,9 @@ def batched_features(
     The whole population runs through one stacked network (grouped
     convolutions); ``chunk_elements`` bounds the floats of the first layer's
     un-pooled output held at once (it only changes memory use and speed, not
-    the result).
+    the result). ``final_relu=False`` drops ReLU 4 of Table 7.1 (an experiment,
+    not the thesis's network: with it the features can be negative, see
+    :class:`CompressorObjective`).
     """
     pop = _check_population(population)
     x = torch.as_tensor(images, dtype=torch.float32)
@@ -204,7 +212,7 @@ def batched_features(
     chunk = max(1, int(chunk_elements) // per_individual_image)
     with torch.no_grad():
         parts = [
-            _forward_chunk(pop[i : i + chunk], x, int(chunk_elements))
+            _forward_chunk(pop[i : i + chunk], x, int(chunk_elements), final_relu)
             for i in range(0, pop.shape[0], chunk)
         ]
     return torch.cat(parts, dim=0)
@@ -238,6 +246,7 @@ def compressor_fitness(
     population: np.ndarray | torch.Tensor,
     images: torch.Tensor,
     chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
+    final_relu: bool = True,
 ) -> np.ndarray:
     """Fitness of every row of a ``(N, 993)`` population on ``images``: ``(N,)`` float64.
 
@@ -245,7 +254,7 @@ def compressor_fitness(
     ``BatchedEvaluator(CompressorObjective(images))`` or use
     :class:`CompressorObjective` directly.
     """
-    features = batched_features(population, images, chunk_elements)
+    features = batched_features(population, images, chunk_elements, final_relu)
     return discrimination_fitness(features).numpy()
 
 
@@ -270,10 +279,19 @@ class CompressorObjective:
 
     Picklable (it holds only the image tensor), so it can also be sent to
     worker processes.
+
+    ``final_relu=False`` is a hypothesis check, not the thesis's network: it
+    drops ReLU 4, so the features may leave the positive octant. After ReLU the
+    L2-normalised features are non-negative unit vectors, whose best arrangement
+    scores about 1.0 (:func:`fitness_ceiling`), below the thesis's reported 1.30;
+    without the last ReLU the same GA reaches about 1.4 (notebook 01).
     """
 
     def __init__(
-        self, images: np.ndarray | torch.Tensor, chunk_elements: int = DEFAULT_CHUNK_ELEMENTS
+        self,
+        images: np.ndarray | torch.Tensor,
+        chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
+        final_relu: bool = True,
     ):
         tensor = torch.as_tensor(images)
         self.images = images_to_tensor(tensor) if tensor.dtype == torch.uint8 else tensor.float()
@@ -282,13 +300,16 @@ class CompressorObjective:
                 f"need at least 2 images shaped (n, 1, H, W) or (n, H, W); got {tuple(self.images.shape)}"
             )
         self.chunk_elements = chunk_elements
+        self.final_relu = final_relu
 
     def __call__(self, population: np.ndarray) -> np.ndarray:
-        return compressor_fitness(population, self.images, self.chunk_elements)
+        return compressor_fitness(population, self.images, self.chunk_elements, self.final_relu)
 
     def features(self, vector: np.ndarray) -> np.ndarray:
         """L2-normalised features ``(n_images, 3)`` of one individual (Figure 7.3)."""
-        raw = batched_features(np.asarray(vector)[None, :], self.images, self.chunk_elements)
+        raw = batched_features(
+            np.asarray(vector)[None, :], self.images, self.chunk_elements, self.final_relu
+        )
         return normalise_features(raw[0]).numpy()
 
 
