@@ -32,8 +32,11 @@ test: $(STAMP)
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: the suite is empty or mis-configured" >&2; fi; \
 	exit $$rc
 
+# JupyterLab refuses to run as root without --allow-root (containers, CI machines).
+LAB_ROOT_FLAG = $(if $(filter 0,$(shell id -u)),--allow-root,)
+
 lab: $(STAMP)
-	$(VENV)/bin/jupyter lab --notebook-dir=notebooks
+	$(VENV)/bin/jupyter lab --notebook-dir=notebooks --ServerApp.ip=127.0.0.1 $(LAB_ROOT_FLAG) $(LAB_ARGS)
 
 clean-results:
 	rm -rf results
