@@ -173,15 +173,16 @@ class Transitions:
         )
 
 
-def _as_frames(array: np.ndarray, name: str) -> np.ndarray:
+def _as_frames(array: np.ndarray, name: str, count: str = "N") -> np.ndarray:
+    """uint8 frames ``(count, 64, 64)`` (a channel axis of 1 is dropped), or a clear error."""
     array = np.asarray(array)
     if array.dtype != np.uint8:
-        raise ExperienceFormatError(f"{name} must be uint8 frames, got {array.dtype}")
+        raise ExperienceFormatError(f"{name} must be uint8, got {array.dtype}")
     if array.ndim == 4 and array.shape[1] == 1:
         array = array[:, 0]
     if array.ndim != 3 or array.shape[1:] != FRAME_SHAPE:
         raise ExperienceFormatError(
-            f"{name} must have shape (N, 64, 64) or (N, 1, 64, 64), got {array.shape}"
+            f"{name} must have shape ({count}, 64, 64) or ({count}, 1, 64, 64), got {array.shape}"
         )
     return array
 
@@ -223,15 +224,7 @@ class Episode:
     def validate(self) -> None:
         """Check shapes, dtypes, ranges and finiteness; raise :class:`ExperienceFormatError`."""
         where = self.source
-        frames = np.asarray(self.frames)
-        if frames.dtype != np.uint8:
-            raise ExperienceFormatError(f"{where}: frames must be uint8, got {frames.dtype}")
-        if frames.ndim == 4 and frames.shape[1] == 1:
-            frames = frames[:, 0]
-        if frames.ndim != 3 or frames.shape[1:] != FRAME_SHAPE:
-            raise ExperienceFormatError(
-                f"{where}: frames must have shape (N + 1, 64, 64), got {frames.shape}"
-            )
+        frames = _as_frames(self.frames, f"{where}: frames", count="N + 1")
         n = len(frames) - 1
         if n < 1:
             raise ExperienceFormatError(
