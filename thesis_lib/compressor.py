@@ -54,6 +54,7 @@ import torch.nn.functional as F
 
 from thesis_lib.flat_params import vector_to_model
 from thesis_lib.networks import CNNCompressor
+from thesis_lib.seeding import sub_seed
 
 N_PARAMETERS = 993
 """Length of one flat CNN parameter vector (Table 7.1)."""
@@ -320,11 +321,6 @@ THESIS_MUTATION_PROBABILITIES = (0.05, 0.10, 0.20, 0.30, 0.40, 0.50)
 
 BEST_CNN_FILE = "best_cnn.pt"
 """File name (in a results directory) of the evolved compressor's ``state_dict``."""
-
-
-def sub_seed(seed: int, index: int) -> int:
-    """A run's own seed derived from the notebook seed (``SeedSequence([seed, index])``)."""
-    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
 
 
 def run_mutation_sweep(

@@ -68,6 +68,7 @@ from thesis_lib.neuroevolution import (
     NeuroevolutionResult,
     neuroevolution,
 )
+from thesis_lib.seeding import sub_seed
 
 N_PARAMETERS = ElmanController.parameters_per_controller()
 """Length of one flat RNN controller vector (33, Section 7.3)."""
@@ -583,8 +584,6 @@ def run_configuration_grid(
     the compressor and races it was measured with, so a run made with another
     CNN (e.g. after re-running notebook 01) starts afresh instead of resuming.
     """
-    from thesis_lib.compressor import sub_seed
-
     evaluator = BatchedPolicyEvaluator(cnn, config)
     tag = evaluation_fingerprint(cnn, config)
     results = {}

@@ -57,6 +57,7 @@ from tqdm.auto import tqdm
 from thesis_lib.data.experience import Episode, ExperienceSet, load_experience, write_experience
 from thesis_lib.files import atomic_write_bytes
 from thesis_lib.rcnfq import FitHistory, FittedQ, RCNFQHyperparameters, preset, select_action
+from thesis_lib.seeding import sub_seed
 
 PROGRESS = "progress.json"
 THESIS_FIT_PRESETS = ("batch1", "batch2", "batch3")
@@ -65,7 +66,7 @@ THESIS_FIT_PRESETS = ("batch1", "batch2", "batch3")
 
 def episode_seed(seed: int, episode: int) -> int:
     """The seed of episode ``episode`` (0-based): start pose, motion noise, random actions."""
-    return int(np.random.SeedSequence([int(seed), int(episode)]).generate_state(1)[0])
+    return sub_seed(seed, episode)
 
 
 def scaled(hp: RCNFQHyperparameters, iteration_scale: float) -> RCNFQHyperparameters:

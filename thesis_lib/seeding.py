@@ -32,3 +32,10 @@ def seed_everything(seed: int) -> torch.device:
     np.random.seed(seed)
     torch.manual_seed(seed)  # also seeds every CUDA device
     return default_device()
+
+
+def sub_seed(seed: int, index: int) -> int:
+    """The seed of the ``index``-th part of a run (one GA run of a sweep, one
+    robot episode), derived from the run's seed with ``SeedSequence([seed, index])``
+    so the parts are independent and each is reproducible on its own."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
