@@ -199,3 +199,28 @@ def test_grid_checkpoints_are_tied_to_the_cnn_they_were_made_with(cnn, tmp_path)
     assert resumed[(0.2, 2)].logbook_frame().equals(first[(0.2, 2)].logbook_frame())
     run_configuration_grid(other_cnn, hp, config, grid=[(0.2, 2)], checkpoint_dir=tmp_path)
     assert len(list(tmp_path.glob("rnn_seed0_mutpb0.20_tour2_*.npz"))) == 2
+
+
+def test_grid_in_worker_processes_equals_the_sequential_grid(cnn, tmp_path):
+    """workers=2 runs two configurations side by side; every run is the same computation."""
+    from dataclasses import replace
+
+    from thesis_lib.controller import evaluation_fingerprint, run_configuration_grid
+
+    config = PolicyEvaluationConfig(episode_steps=6)
+    hp = NeuroevolutionHyperparameters.rnn_thesis(0.2, 2, population_size=4, generations=2)
+    grid = [(0.2, 2), (0.02, 2)]
+    one = run_configuration_grid(cnn, hp, config, grid=grid, checkpoint_dir=tmp_path / "a")
+    two = run_configuration_grid(
+        cnn, hp, config, grid=grid, checkpoint_dir=tmp_path / "b", workers=2, progress=True
+    )
+    for key in grid:
+        assert two[key].logbook_frame().equals(one[key].logbook_frame())
+        np.testing.assert_array_equal(two[key].population, one[key].population)
+        np.testing.assert_array_equal(two[key].best_individual, one[key].best_individual)
+    with pytest.raises(ValueError, match="workers"):
+        run_configuration_grid(cnn, hp, config, grid=grid, workers=0)
+    # Other car physics give another fingerprint, so their checkpoints are never mixed.
+    race = config.race_config()
+    other = config.replace(race_overrides={"car": replace(race.car, runoff_drag=0.0)})
+    assert evaluation_fingerprint(cnn, other) != evaluation_fingerprint(cnn, config)

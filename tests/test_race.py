@@ -122,6 +122,31 @@ def test_wall_hit_gives_damage_and_no_tunnelling(tracks):
     assert 0 < slow.signals()["damage"][0] < sig["damage"][0]
 
 
+def test_run_off_slows_the_car_so_leaving_the_asphalt_costs_distance(tracks):
+    """Off the asphalt the car tops out near 5 km/h at full throttle (CarParams.runoff_drag)."""
+    a = tracks["track_a"]
+    x, y, h = a.start_pose
+    side = np.array([-np.sin(h), np.cos(h)])  # to the left of the start line
+    off = 0.5 * a.width + 0.5  # centre half a metre off the asphalt, clear of the wall
+    batch = RaceBatch(["track_a", "track_a"])
+    batch.set_pose([[x, y, h], [x + off * side[0], y + off * side[1], h]])
+    for _ in range(15):  # 3 s at full throttle along the start straight
+        _, sig = batch.step(np.array([[0.0, 1.0], [0.0, 1.0]]), observe=False)
+    assert not sig["off_track"][0] and sig["off_track"][1]
+    assert sig["speed"][0] == pytest.approx(10.0)
+    assert 4.0 < sig["speed"][1] < 6.0
+    assert sig["distance"][1] < 0.75 * sig["distance"][0]
+    # runoff_drag = 0 gives the plain rolling resistance back: the governor speed again.
+    from dataclasses import replace
+
+    cfg = RaceConfig()
+    free = RaceBatch(["track_a"], replace(cfg, car=replace(cfg.car, runoff_drag=0.0)))
+    free.set_pose([[x + off * side[0], y + off * side[1], h]])
+    for _ in range(15):
+        _, sig = free.step(np.array([[0.0, 1.0]]), observe=False)
+    assert sig["off_track"][0] and sig["speed"][0] == pytest.approx(10.0)
+
+
 def test_driving_backwards_gives_negative_distance():
     batch = RaceBatch(["track_a", "track_b"])
     batch.reset(backwards=[True, False])

@@ -58,14 +58,16 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
+from tqdm import tqdm
 
 from environment.race.simulator import RaceBatch, RaceConfig, race_fitness
 from thesis_lib.compressor import images_to_tensor, normalise_features
-from thesis_lib.flat_params import model_to_vector
+from thesis_lib.flat_params import model_to_vector, vector_to_model
 from thesis_lib.networks import CNNCompressor, ElmanController
 from thesis_lib.neuroevolution import (
     NeuroevolutionHyperparameters,
     NeuroevolutionResult,
+    checkpoint_progress,
     neuroevolution,
 )
 from thesis_lib.seeding import sub_seed
@@ -560,9 +562,14 @@ def policy_search_neuroevolution(
 
 
 def evaluation_fingerprint(cnn: CNNCompressor, config: PolicyEvaluationConfig) -> str:
-    """A short hash of the CNN's weights and the evaluation config."""
+    """A short hash of the CNN's weights, the evaluation config and the race world.
+
+    The full :class:`RaceConfig` (car constants included) is hashed, so a checkpoint
+    written under other physics is never resumed as if it were this run's.
+    """
     digest = hashlib.sha256(model_to_vector(cnn).tobytes())
     digest.update(repr(config).encode())
+    digest.update(repr(config.race_config()).encode())
     return digest.hexdigest()[:10]
 
 
@@ -574,6 +581,7 @@ def run_configuration_grid(
     seed: int = 0,
     checkpoint_dir: str | Path | None = None,
     progress: bool = False,
+    workers: int = 1,
 ) -> dict[tuple[float, int], NeuroevolutionResult]:
     """Section 7.6.2: one Algorithm 2 run per (mutation probability, tournament size).
 
@@ -583,31 +591,124 @@ def run_configuration_grid(
     config (:func:`evaluation_fingerprint`): a fitness only means something for
     the compressor and races it was measured with, so a run made with another
     CNN (e.g. after re-running notebook 01) starts afresh instead of resuming.
+
+    ``workers > 1`` runs that many configurations at once, each in its own
+    (spawned) process. An evaluation uses one thread (``config.threads``), so on
+    a 2-core machine two runs side by side take about the time of one. Each run
+    is the same computation as in the sequential case (its own seed, its own
+    checkpoint), so the results do not depend on ``workers``: the workers write
+    their checkpoints, and this process reads the finished runs back from them
+    (a temporary folder when ``checkpoint_dir`` is None). A worker that dies
+    raises ``BrokenProcessPool`` here instead of hanging.
     """
-    evaluator = BatchedPolicyEvaluator(cnn, config)
+    if int(workers) < 1:
+        raise ValueError(f"workers = {workers}: must be >= 1")
     tag = evaluation_fingerprint(cnn, config)
-    results = {}
+    plans = []
     for index, (mutpb, tournament) in enumerate(grid):
         hp = hyperparameters.replace(
             mutation_probability=float(mutpb),
             tournament_size=int(tournament),
             seed=sub_seed(seed, index),
         )
-        checkpoint = None
-        if checkpoint_dir is not None:
-            name = f"rnn_seed{seed}_mutpb{mutpb:.2f}_tour{tournament}_{tag}.npz"
-            checkpoint = Path(checkpoint_dir) / name
-        results[(float(mutpb), int(tournament))] = policy_search_neuroevolution(
-            cnn,
-            hp,
-            config,
-            evaluator=evaluator,
-            checkpoint_path=checkpoint,
-            resume=True,
-            progress=progress,
-            description=f"mutpb {mutpb:.2f} tournament {tournament}",
+        name = f"rnn_seed{seed}_mutpb{mutpb:.2f}_tour{tournament}_{tag}.npz"
+        plans.append(((float(mutpb), int(tournament)), hp, name))
+    if int(workers) == 1 or len(plans) == 1:
+        evaluator = BatchedPolicyEvaluator(cnn, config)
+        return {
+            key: policy_search_neuroevolution(
+                cnn,
+                hp,
+                config,
+                evaluator=evaluator,
+                checkpoint_path=None if checkpoint_dir is None else Path(checkpoint_dir) / name,
+                resume=True,
+                progress=progress,
+                description=f"mutpb {key[0]:.2f} tournament {key[1]}",
+            )
+            for key, hp, name in plans
+        }
+    with contextlib.ExitStack() as stack:
+        if checkpoint_dir is None:
+            import tempfile
+
+            checkpoint_dir = stack.enter_context(tempfile.TemporaryDirectory())
+        folder = Path(checkpoint_dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        import multiprocessing
+
+        pool = stack.enter_context(
+            concurrent.futures.ProcessPoolExecutor(
+                max_workers=min(int(workers), len(plans)),
+                mp_context=multiprocessing.get_context("spawn"),
+            )
         )
-    return results
+        vector = model_to_vector(cnn)
+        futures = [
+            pool.submit(_grid_run, vector, hp, config, str(folder / name), False, key)
+            for key, hp, name in plans
+        ]
+        _watch_grid(futures, [folder / name for _, _, name in plans], plans, progress)
+        for future in futures:
+            future.result()  # re-raises a worker's error (or BrokenProcessPool)
+        pool.shutdown()
+        # The finished runs, read back from their checkpoints (no evaluation happens).
+        return {
+            key: policy_search_neuroevolution(
+                cnn,
+                hp,
+                config,
+                evaluator=_no_evaluation,
+                checkpoint_path=folder / name,
+                resume=True,
+            )
+            for key, hp, name in plans
+        }
+
+
+def _watch_grid(futures, checkpoints, plans, progress: bool, poll_s: float = 5.0) -> None:
+    """Wait for the grid's workers; with ``progress``, one bar over all their generations.
+
+    The bar is read from the runs' checkpoints (``checkpoint_progress``), so it
+    shows in this process (a notebook's output) what the workers are doing.
+    """
+    total = sum(hp.generations for _, hp, _ in plans)
+    with tqdm(total=total, desc="configuration grid", disable=not progress) as bar:
+        pending = set(futures)
+        while pending:
+            done, pending = concurrent.futures.wait(
+                pending, timeout=poll_s, return_when=concurrent.futures.FIRST_EXCEPTION
+            )
+            if any(f.exception() is not None for f in done):
+                return  # the caller's future.result() raises it
+            seen = [checkpoint_progress(c) for c in checkpoints]
+            bar.n = sum(min(s[0], hp.generations) for s, (_, hp, _) in zip(seen, plans) if s)
+            bar.set_postfix_str(
+                "  ".join(
+                    f"{key[0]:.2f}/{key[1]}: gen {s[0]} max {s[1].get('max', float('nan')):.1f}"
+                    for s, (key, _, _) in zip(seen, plans)
+                    if s
+                )
+            )
+            bar.refresh()
+
+
+def _grid_run(vector, hp, config, checkpoint, progress, key) -> None:
+    """One configuration of :func:`run_configuration_grid` in a worker process."""
+    cnn = vector_to_model(vector, CNNCompressor())
+    policy_search_neuroevolution(
+        cnn,
+        hp,
+        config,
+        checkpoint_path=checkpoint,
+        resume=True,
+        progress=progress,
+        description=f"mutpb {key[0]:.2f} tournament {key[1]}",
+    )
+
+
+def _no_evaluation(population):
+    raise RuntimeError("a finished grid run was asked to evaluate again; its checkpoint is short")
 
 
 def random_search(

@@ -430,6 +430,20 @@ def save_checkpoint(path: str | Path, state: _State, hp: NeuroevolutionHyperpara
     atomic_write_bytes(path, buffer.getvalue())
 
 
+def checkpoint_progress(path: str | Path) -> tuple[int, dict[str, Any]] | None:
+    """``(generation, last logbook record)`` of a checkpoint, or None if there is none yet.
+
+    Reads only the checkpoint's metadata and leaves every RNG alone, so another
+    process can watch a run's progress (see ``run_configuration_grid``).
+    """
+    try:
+        with np.load(Path(path), allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+    except (FileNotFoundError, ValueError, KeyError, OSError):
+        return None
+    return int(meta["generation"]), (meta["logbook"][-1] if meta["logbook"] else {})
+
+
 def load_checkpoint(path: str | Path) -> tuple[_State, dict[str, Any]]:
     """Read a checkpoint written by :func:`save_checkpoint` and restore the RNG states.
 

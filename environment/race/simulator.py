@@ -66,6 +66,16 @@ class CarParams:
     """Rolling-resistance coefficient on asphalt (force = coefficient * m * g)."""
     grass_resistance: float = 0.08
     """Rolling-resistance coefficient off the asphalt."""
+    runoff_drag: float = 2.3
+    """Extra speed-proportional drag off the asphalt, in 1/s (deceleration = runoff_drag * v).
+
+    The run-off between the asphalt and the walls (grass, and gravel on the outside
+    of turns) works like a gravel trap: at full throttle the car tops out near
+    5 km/h there instead of the 10 km/h governor, so leaving the track costs
+    distance. TORCS's run-off surfaces slow a car down too; without this term a
+    governed car would lose nothing off the asphalt (its 4 m/s^2 engine beats any
+    plain rolling resistance), and evolution would have no reason to keep a car on
+    the road. ``0`` makes the run-off cost nothing at the governor speed."""
     drag: float = 2.0
     """Aerodynamic drag in N / (m/s)^2."""
     wheelbase: float = 2.6
@@ -295,7 +305,8 @@ class RaceBatch:
         on_grass = np.abs(self._d) > self._half_width
         crr = np.where(on_grass, car.grass_resistance, car.rolling_resistance)
         v = v + accel * (car.engine_force / car.mass) * dt
-        resist = (crr * 9.81 + car.drag * v * v / car.mass) * dt
+        runoff = np.where(on_grass, car.runoff_drag, 0.0)
+        resist = (crr * 9.81 + car.drag * v * v / car.mass + runoff * np.abs(v)) * dt
         v = np.sign(v) * np.maximum(np.abs(v) - resist, 0.0)
         if cfg.speed_limit_kmh is not None:
             limit = cfg.speed_limit_kmh / KMH
