@@ -224,3 +224,105 @@ def test_grid_in_worker_processes_equals_the_sequential_grid(cnn, tmp_path):
     race = config.race_config()
     other = config.replace(race_overrides={"car": replace(race.car, runoff_drag=0.0)})
     assert evaluation_fingerprint(cnn, other) != evaluation_fingerprint(cnn, config)
+
+
+def _spawned_children() -> list[int]:
+    """PIDs of this process's spawned worker processes, read from /proc.
+
+    (Not the multiprocessing resource tracker, which is a child too.)
+    """
+    import os
+    from pathlib import Path
+
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            cmdline = (stat.parent / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(fields[1]) == os.getpid() and b"spawn_main" in cmdline:
+            pids.append(int(stat.parent.name))
+    return pids
+
+
+def _run_bounded(call, timeout_s: float) -> BaseException | None:
+    """Run ``call`` in a thread; fail the test (instead of hanging) if it takes too long."""
+    import threading
+
+    outcome: list[BaseException | None] = []
+
+    def target():
+        try:
+            call()
+            outcome.append(None)
+        except BaseException as exc:  # noqa: BLE001 - handed to the test
+            outcome.append(exc)
+
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    timed_out = not outcome
+    if timed_out:  # clean up before failing, so pytest itself can exit
+        import os
+        import signal
+
+        for pid in _spawned_children():
+            os.kill(pid, signal.SIGKILL)
+        thread.join(10)
+    assert not timed_out, f"the grid was still running after {timeout_s} s: a worker was waited for"
+    return outcome[0]
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="reads /proc")
+def test_a_failed_or_killed_grid_worker_is_reported_and_the_other_run_stopped(cnn, tmp_path):
+    """One run fails (a corrupt checkpoint) or its process is killed: the grid raises at once
+    and the other, still running configuration is terminated instead of waited for."""
+    import os
+    import signal
+    import threading
+    import time
+    from concurrent.futures.process import BrokenProcessPool
+
+    from thesis_lib.controller import evaluation_fingerprint, run_configuration_grid
+
+    config = PolicyEvaluationConfig(episode_steps=20)
+    hp = NeuroevolutionHyperparameters.rnn_thesis(0.2, 2, population_size=4, generations=10_000)
+    grid = [(0.2, 2), (0.02, 2)]
+
+    corrupt = tmp_path / "corrupt"
+    corrupt.mkdir()
+    tag = evaluation_fingerprint(cnn, config)
+    (corrupt / f"rnn_seed0_mutpb0.20_tour2_{tag}.npz").write_bytes(b"not a checkpoint")
+    raised = _run_bounded(
+        lambda: run_configuration_grid(
+            cnn, hp, config, grid=grid, checkpoint_dir=corrupt, workers=2
+        ),
+        timeout_s=60,
+    )
+    assert isinstance(raised, ValueError) and "not a readable" in str(raised)
+    time.sleep(0.5)
+    assert _spawned_children() == []
+
+    killed = tmp_path / "killed"
+
+    def kill_one_worker_once_running():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(list(killed.glob("*.npz"))) < 2:
+            time.sleep(0.1)
+        children = _spawned_children()
+        if children:
+            os.kill(children[0], signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_one_worker_once_running, daemon=True)
+    killer.start()
+    raised = _run_bounded(
+        lambda: run_configuration_grid(
+            cnn, hp, config, grid=grid, checkpoint_dir=killed, workers=2
+        ),
+        timeout_s=90,
+    )
+    assert isinstance(raised, BrokenProcessPool)
+    killer.join(timeout=5)
+    time.sleep(0.5)
+    assert _spawned_children() == []

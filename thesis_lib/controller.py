@@ -637,10 +637,13 @@ def run_configuration_grid(
         folder.mkdir(parents=True, exist_ok=True)
         import multiprocessing
 
+        from environment.lifecycle import die_with_parent
+
         pool = stack.enter_context(
             concurrent.futures.ProcessPoolExecutor(
                 max_workers=min(int(workers), len(plans)),
                 mp_context=multiprocessing.get_context("spawn"),
+                initializer=die_with_parent,  # a killed notebook takes its workers with it
             )
         )
         vector = model_to_vector(cnn)
@@ -648,9 +651,15 @@ def run_configuration_grid(
             pool.submit(_grid_run, vector, hp, config, str(folder / name), False, key)
             for key, hp, name in plans
         ]
-        _watch_grid(futures, [folder / name for _, _, name in plans], plans, progress)
-        for future in futures:
-            future.result()  # re-raises a worker's error (or BrokenProcessPool)
+        try:
+            _watch_grid(futures, [folder / name for _, _, name in plans], plans, progress)
+            for future in futures:
+                future.result()  # re-raises a worker's error (or BrokenProcessPool)
+        except BaseException:
+            # An interrupted kernel or a failed run: stop the other runs now instead
+            # of waiting for them (their checkpoints let a re-run resume).
+            _stop_workers(pool)
+            raise
         pool.shutdown()
         # The finished runs, read back from their checkpoints (no evaluation happens).
         return {
@@ -691,6 +700,16 @@ def _watch_grid(futures, checkpoints, plans, progress: bool, poll_s: float = 5.0
                 )
             )
             bar.refresh()
+
+
+def _stop_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
+    """Terminate a process pool's workers (the executor itself can only wait for them)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(timeout=5)
 
 
 def _grid_run(vector, hp, config, checkpoint, progress, key) -> None:
