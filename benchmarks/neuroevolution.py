@@ -4,8 +4,12 @@ Section "cnn": one generation of the Section 7.6.1 compressor run -- 100
 individuals x 40 images -- scored (a) by a Python loop that loads each
 individual into a ``CNNCompressor`` and runs one forward pass over the 40
 images, and (b) by :func:`thesis_lib.compressor.compressor_fitness`, which runs
-the whole population through one stacked network. Both are measured in the same
-run, interleaved, and the best of several repeats is reported, with the
+the whole population through one stacked network, computing identical
+individuals and identical first-layer filters once. Two generations are
+measured: generation 0 (random, all different: the stacked network alone) and
+generation 30 of a real run (evolved in the benchmark, full of shared genes, as
+every later generation of the thesis runs is). Both sides are measured in the
+same run, interleaved, and the best of several repeats is reported, with the
 speed-up. The two fitness vectors are also checked to agree.
 
 Section "rnn": one generation of Algorithm 2 (Section 7.6.2) -- 96 RNN
@@ -58,13 +62,22 @@ def _images() -> tuple[torch.Tensor, str]:
         return images_to_tensor(synthetic_road_images(40)), "40 synthetic road images"
 
 
-def bench_cnn(repeats: int, population_size: int = 100) -> dict[str, float]:
-    images, source = _images()
-    population = np.random.default_rng(0).uniform(-1.5, 1.5, (population_size, N_PARAMETERS))
+def _evolved_population(images: torch.Tensor, generations: int, population_size: int) -> np.ndarray:
+    """The population after ``generations`` of a real Section 7.6.1 run (mutpb 0.20, seed 0)."""
+    from thesis_lib.compressor import CompressorObjective
+    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters, neuroevolution
+
+    hp = NeuroevolutionHyperparameters(
+        population_size=population_size, generations=generations, mutation_probability=0.20
+    )
+    return neuroevolution(N_PARAMETERS, CompressorObjective(images), hp, progress=False).population
+
+
+def _compare_cnn(label: str, population: np.ndarray, images: torch.Tensor, repeats: int) -> dict:
     model = CNNCompressor()
 
     def loop() -> np.ndarray:
-        out = np.empty(population_size)
+        out = np.empty(len(population))
         with torch.no_grad():
             for k, vector in enumerate(population):
                 features = vector_to_model(vector, model)(images)
@@ -82,10 +95,8 @@ def bench_cnn(repeats: int, population_size: int = 100) -> dict[str, float]:
         t, fit_batched = _best_time(batched, 1)
         t_batched = min(t_batched, t)
     agree = float(np.max(np.abs(fit_loop - fit_batched)))
-    print(
-        f"[cnn] one generation: {population_size} individuals x {images.shape[0]} images "
-        f"({source}), torch threads {torch.get_num_threads()}, best of {repeats}"
-    )
+    distinct = len(np.unique(population, axis=0))
+    print(f"[cnn] {label} ({distinct} distinct individuals of {len(population)})")
     print(f"[cnn]   per-individual loop of forward passes : {t_loop * 1000:8.1f} ms")
     print(f"[cnn]   batched (one stacked network)         : {t_batched * 1000:8.1f} ms")
     print(
@@ -93,6 +104,30 @@ def bench_cnn(repeats: int, population_size: int = 100) -> dict[str, float]:
     )
     print(f"[cnn]   max |fitness difference|              : {agree:.2e}")
     return {"loop_s": t_loop, "batched_s": t_batched, "speedup": t_loop / t_batched}
+
+
+def bench_cnn(repeats: int, population_size: int = 100, generations: int = 30) -> dict:
+    """Generation 0 (random, every individual different) and a later generation of a real run.
+
+    The batched objective computes identical individuals and identical first-layer
+    filters once (crossover copies whole blocks of genes), which an evolved
+    population is full of; the loop runs every individual's network as it is.
+    """
+    images, source = _images()
+    print(
+        f"[cnn] one generation: {population_size} individuals x {images.shape[0]} images "
+        f"({source}), torch threads {torch.get_num_threads()}, best of {repeats}"
+    )
+    random = np.random.default_rng(0).uniform(-1.5, 1.5, (population_size, N_PARAMETERS))
+    first = _compare_cnn("generation 0, uniform in [-1.5, 1.5]", random, images, repeats)
+    evolved = _evolved_population(images, generations, population_size)
+    later = _compare_cnn(
+        f"generation {generations} of a run (mutpb 0.20, tournament 10, seed 0)",
+        evolved,
+        images,
+        repeats,
+    )
+    return {"generation_0": first, f"generation_{generations}": later}
 
 
 def bench_rnn(

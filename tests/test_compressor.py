@@ -47,6 +47,28 @@ def test_batched_features_equal_the_per_individual_network(images):
     torch.testing.assert_close(batched_features(vector[None], images)[0], expected)
 
 
+def test_shared_individuals_and_filters_are_computed_once_with_the_same_result(images):
+    """An evolved population repeats whole individuals and first-layer filters; the batched
+    objective computes each distinct one once, and every individual still gets its own
+    network's features."""
+    rng = np.random.default_rng(4)
+    base = rng.uniform(-1.5, 1.5, (4, N_PARAMETERS))
+    shared = base.copy()
+    shared[1, :20] = shared[0, :20]  # filters 0-4 of individual 1 copied from individual 0
+    shared[2, 40:50] = shared[3, 40:50]  # the first layer's biases copied
+    population = np.concatenate([shared, shared[[0, 2]], base[[1]]])  # whole copies too
+    batched = batched_features(population, images)
+    for k, vector in enumerate(population):
+        torch.testing.assert_close(
+            batched[k], single_features(vector, images), rtol=1e-5, atol=1e-5
+        )
+    torch.testing.assert_close(batched[4], batched[0], rtol=0, atol=0)
+    torch.testing.assert_close(batched[5], batched[2], rtol=0, atol=0)
+    # the order of the population does not matter either
+    order = rng.permutation(len(population))
+    torch.testing.assert_close(batched_features(population[order], images), batched[order])
+
+
 def test_chunking_does_not_change_the_result(images):
     population = np.random.default_rng(2).uniform(-1.5, 1.5, (5, N_PARAMETERS))
     whole = compressor_fitness(population, images)

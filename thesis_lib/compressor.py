@@ -38,8 +38,13 @@ individual k only ever sees its own channels. One forward pass over the 40
 images then gives all N x 40 feature vectors. The first convolution reads the
 shared single-channel image, so it is one matrix product of the images' 2x2
 patches with all N*10 filters, arranged so that max pooling is a max over a
-contiguous axis (see :func:`_first_layer`). The flat layout is that of :mod:`thesis_lib.flat_params`
-(``model.parameters()`` order of :class:`CNNCompressor`).
+contiguous axis (see :func:`_first_layer`). Identical individuals, and identical
+first-layer filters, are computed once: an evolved population is full of them
+(two-point crossover copies whole blocks of genes; the last generation of the
+thesis-budget 0.20 run holds 21 distinct individuals of 100 and 60 distinct
+first-layer filters of 1000), which makes a late generation about 6x cheaper
+than a random one, with bit-identical fitness. The flat layout is that of
+:mod:`thesis_lib.flat_params` (``model.parameters()`` order of :class:`CNNCompressor`).
 """
 
 from __future__ import annotations
@@ -158,17 +163,31 @@ def _first_layer(
     ``max_pool2d`` on the full (images, N*10, 63, 63) tensor.
     """
     kernel = weight.shape[-1]
+    n_filters = weight.shape[0]
     patches, (ph, pw) = _pool_window_patches(x, kernel, pool)
-    w_t = weight.reshape(weight.shape[0], -1).T.contiguous()  # (k*k, N*10)
+    # Identical filters (weights and bias) give identical outputs, and in an evolved
+    # population most filters are copies: crossover moves whole blocks of genes and
+    # mutation touches 5 % of them (the last generation of the thesis-budget 0.20 run
+    # holds 60 distinct first-layer filters out of 1000). Each distinct filter is
+    # computed once and its output copied to every individual that has it.
+    flat = weight.reshape(n_filters, -1)
+    distinct, owner = torch.unique(torch.cat([flat, bias[:, None]], 1), dim=0, return_inverse=True)
+    if distinct.shape[0] == n_filters:  # all different: keep their order, no copying back
+        owner = None
+    else:
+        flat, bias = distinct[:, :-1], distinct[:, -1].contiguous()
+    w_t = flat.T.contiguous()  # (k*k, distinct filters)
     per_image = patches.shape[1] * patches.shape[2] * w_t.shape[1]
     step = max(1, chunk_elements // per_image)
     pooled = torch.cat(
         [torch.matmul(patches[i : i + step], w_t).amax(dim=2) for i in range(0, x.shape[0], step)]
-    )  # (B, windows, N*10)
+    )  # (B, windows, distinct filters)
     pooled = F.relu(pooled + bias)
+    if owner is not None:
+        pooled = pooled[:, :, owner]  # (B, windows, N*10), in the individuals' order
     # A channels-last view (no copy): the grouped convolutions and pooling that
     # follow run about twice as fast on it as on the NCHW layout.
-    return pooled.reshape(x.shape[0], ph, pw, w_t.shape[1]).permute(0, 3, 1, 2)
+    return pooled.reshape(x.shape[0], ph, pw, n_filters).permute(0, 3, 1, 2)
 
 
 def _forward_chunk(
@@ -209,14 +228,18 @@ def batched_features(
     x = torch.as_tensor(images, dtype=torch.float32)
     if x.dim() != 4 or x.shape[1] != 1:
         raise ValueError(f"images must be (n_images, 1, H, W) floats, got {tuple(x.shape)}")
+    # Identical individuals (common once a population converges) are computed once.
+    distinct, owner = torch.unique(pop, dim=0, return_inverse=True)
+    if distinct.shape[0] == pop.shape[0]:  # all different: keep their order
+        distinct, owner = pop, torch.arange(pop.shape[0])
     per_individual_image = 10 * (x.shape[2] - 1) * (x.shape[3] - 1)
     chunk = max(1, int(chunk_elements) // per_individual_image)
     with torch.no_grad():
         parts = [
-            _forward_chunk(pop[i : i + chunk], x, int(chunk_elements), final_relu)
-            for i in range(0, pop.shape[0], chunk)
+            _forward_chunk(distinct[i : i + chunk], x, int(chunk_elements), final_relu)
+            for i in range(0, distinct.shape[0], chunk)
         ]
-    return torch.cat(parts, dim=0)
+    return torch.cat(parts, dim=0)[owner]  # back to the population's order (unique sorts)
 
 
 def normalise_features(features: torch.Tensor) -> torch.Tensor:
