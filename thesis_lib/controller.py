@@ -50,6 +50,8 @@ import copy
 import dataclasses
 import hashlib
 import json
+import multiprocessing
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +62,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from environment.lifecycle import die_with_parent
 from environment.race.simulator import RaceBatch, RaceConfig, race_fitness
 from thesis_lib.compressor import images_to_tensor, normalise_features
 from thesis_lib.flat_params import model_to_vector, vector_to_model
@@ -630,15 +633,9 @@ def run_configuration_grid(
         }
     with contextlib.ExitStack() as stack:
         if checkpoint_dir is None:
-            import tempfile
-
             checkpoint_dir = stack.enter_context(tempfile.TemporaryDirectory())
         folder = Path(checkpoint_dir)
         folder.mkdir(parents=True, exist_ok=True)
-        import multiprocessing
-
-        from environment.lifecycle import die_with_parent
-
         pool = stack.enter_context(
             concurrent.futures.ProcessPoolExecutor(
                 max_workers=min(int(workers), len(plans)),
