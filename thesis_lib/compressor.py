@@ -230,8 +230,8 @@ def batched_features(
         raise ValueError(f"images must be (n_images, 1, H, W) floats, got {tuple(x.shape)}")
     # Identical individuals (common once a population converges) are computed once.
     distinct, owner = torch.unique(pop, dim=0, return_inverse=True)
-    if distinct.shape[0] == pop.shape[0]:  # all different: keep their order
-        distinct, owner = pop, torch.arange(pop.shape[0])
+    if distinct.shape[0] == pop.shape[0]:  # all different: keep their order, no copying back
+        distinct, owner = pop, None
     per_individual_image = 10 * (x.shape[2] - 1) * (x.shape[3] - 1)
     chunk = max(1, int(chunk_elements) // per_individual_image)
     with torch.no_grad():
@@ -239,7 +239,8 @@ def batched_features(
             _forward_chunk(distinct[i : i + chunk], x, int(chunk_elements), final_relu)
             for i in range(0, distinct.shape[0], chunk)
         ]
-    return torch.cat(parts, dim=0)[owner]  # back to the population's order (unique sorts)
+    features = torch.cat(parts, dim=0)
+    return features if owner is None else features[owner]  # population order (unique sorts)
 
 
 def normalise_features(features: torch.Tensor) -> torch.Tensor:

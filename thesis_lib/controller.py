@@ -627,7 +627,7 @@ def run_configuration_grid(
                 checkpoint_path=None if checkpoint_dir is None else Path(checkpoint_dir) / name,
                 resume=True,
                 progress=progress,
-                description=f"mutpb {key[0]:.2f} tournament {key[1]}",
+                description=_describe(key),
             )
             for key, hp, name in plans
         }
@@ -645,7 +645,7 @@ def run_configuration_grid(
         )
         vector = model_to_vector(cnn)
         futures = [
-            pool.submit(_grid_run, vector, hp, config, str(folder / name), False, key)
+            pool.submit(_grid_run, vector, hp, config, str(folder / name), _describe(key))
             for key, hp, name in plans
         ]
         try:
@@ -709,17 +709,16 @@ def _stop_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
         process.join(timeout=5)
 
 
-def _grid_run(vector, hp, config, checkpoint, progress, key) -> None:
-    """One configuration of :func:`run_configuration_grid` in a worker process."""
+def _describe(key: tuple[float, int]) -> str:
+    return f"mutpb {key[0]:.2f} tournament {key[1]}"
+
+
+def _grid_run(vector, hp, config, checkpoint, description) -> None:
+    """One configuration of :func:`run_configuration_grid` in a worker process (no bar of
+    its own: the parent's bar shows every run)."""
     cnn = vector_to_model(vector, CNNCompressor())
     policy_search_neuroevolution(
-        cnn,
-        hp,
-        config,
-        checkpoint_path=checkpoint,
-        resume=True,
-        progress=progress,
-        description=f"mutpb {key[0]:.2f} tournament {key[1]}",
+        cnn, hp, config, checkpoint_path=checkpoint, resume=True, description=description
     )
 
 
