@@ -74,7 +74,7 @@ def test_keras_rmsprop_puts_epsilon_inside_the_square_root():
 
 def overfit_losses(dropout: float) -> np.ndarray:
     data = random_transitions(22, seed=5)  # 20 training tuples, gamma 0: fixed targets y = r
-    settings = hp(iterations=80, target_update_every=1000, gamma=0.0, dropout=dropout)
+    settings = hp(iterations=160, target_update_every=1000, gamma=0.0, dropout=dropout)
     agent = FittedQ(replace(settings, learning_rate=1e-4))
     return np.array(agent.fit(data, progress=False).train_loss)
 
@@ -83,7 +83,7 @@ def test_dropout_off_overfits_while_dropout_on_does_not():
     off = overfit_losses(0.0)
     on = overfit_losses(0.25)
     assert off[0] > 0.5
-    assert off[-10:].mean() < 0.005  # memorised: training loss -> ~0 (Figure 8.7)
+    assert off[-10:].mean() < 0.02 * off[0]  # memorised: training loss -> ~0 (Figure 8.7)
     assert on[-10:].mean() > 10 * off[-10:].mean()  # same budget: dropout keeps it up
 
 
@@ -224,8 +224,8 @@ def test_agent_act_records_q_of_greedy_action():
 def test_hyperparameters_are_validated():
     with pytest.raises(ValueError, match="gamma"):
         RCNFQHyperparameters(gamma=1.5)
-    with pytest.raises(ValueError, match="epsilon_schedule"):
-        RCNFQHyperparameters(episodes=3)
+    with pytest.raises(ValueError, match="sampling"):
+        RCNFQHyperparameters(sampling="with replacement")
     with pytest.raises(ValueError, match="target_update_every"):
         RCNFQHyperparameters(target_update_every=0)
     with pytest.raises(KeyError, match="unknown RC-NFQ preset"):

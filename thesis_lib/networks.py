@@ -11,10 +11,13 @@
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import torch
 from torch import nn
+
+from thesis_lib.dropout import FastDropout
 
 IMAGE_SHAPE = (1, 64, 64)
 """Every network in the thesis reads one 64x64 grayscale image (channels first)."""
@@ -196,23 +199,24 @@ class QNetwork(nn.Module):
         self.trunk = nn.Sequential(
             nn.Conv2d(1, 16, kernel_size=8, stride=4),
             nn.ReLU(),
-            nn.Dropout(p),
+            FastDropout(p),
             nn.Conv2d(16, 32, kernel_size=4, stride=2),
             nn.ReLU(),
-            nn.Dropout(p),
+            FastDropout(p),
             nn.Flatten(),
         )
         self.dense1 = nn.Linear(self.trunk_features + n_actions, self.hidden_units)
         self.hidden_activation = nn.ReLU() if wiring == "thesis" else nn.Identity()
-        self.hidden_dropout = nn.Dropout(p)
+        self.hidden_dropout = FastDropout(p)
         self.dense2 = nn.Linear(self.hidden_units, 1)
         self._glorot_init()
 
     def _glorot_init(self) -> None:
-        # Keras 0.x defaults, which the thesis used: Glorot-uniform weights, zero biases.
+        # Keras 0.x defaults, which the thesis used: Glorot-uniform weights with Keras's
+        # fans (:func:`keras_fans`), zero biases.
         for module in self.modules():
             if isinstance(module, (nn.Conv2d, nn.Linear)):
-                nn.init.xavier_uniform_(module.weight)
+                keras_glorot_uniform_(module.weight)
                 nn.init.zeros_(module.bias)
 
     @staticmethod
@@ -251,6 +255,30 @@ class QNetwork(nn.Module):
             for a in range(self.n_actions)
         ]
         return torch.stack(columns, dim=1)
+
+
+def keras_fans(shape: tuple[int, ...]) -> tuple[int, int]:
+    """(fan_in, fan_out) of a weight as Keras 0.x's ``get_fans`` counted them.
+
+    A conv kernel ``(filters, channels, rows, cols)`` has fan_in = channels·rows·cols
+    and fan_out = filters. torch's ``xavier_uniform_`` counts fan_out =
+    filters·rows·cols instead, which makes the Table 8.1 kernels' limits 3.7x (conv 1)
+    and 1.6x (conv 2) smaller than the thesis's. A dense weight (torch's ``(out, in)``)
+    has fan_in = in and fan_out = out in both.
+    """
+    if len(shape) == 2:
+        return shape[1], shape[0]
+    if len(shape) == 4:
+        return shape[1] * shape[2] * shape[3], shape[0]
+    raise ValueError(f"keras_fans expects a dense (2-D) or conv (4-D) weight, got shape {shape}")
+
+
+@torch.no_grad()
+def keras_glorot_uniform_(weight: torch.Tensor) -> torch.Tensor:
+    """Keras 0.x ``glorot_uniform``: U(-l, l) with l = sqrt(6 / (fan_in + fan_out)), in place."""
+    fan_in, fan_out = keras_fans(tuple(weight.shape))
+    limit = math.sqrt(6.0 / (fan_in + fan_out))
+    return weight.uniform_(-limit, limit)
 
 
 def preprocess_frames(frames: torch.Tensor) -> torch.Tensor:

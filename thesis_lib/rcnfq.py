@@ -1,55 +1,54 @@
 """Regularized Convolutional Neural Fitted Q Iteration (RC-NFQ), Algorithm 3 of Section 4.3.
 
-The pieces of Algorithm 3, usable on plain arrays (no environment needed):
+The fitter of Algorithm 3, usable on plain arrays (no environment needed); the
+online loop around it (lines 6-14) is :func:`thesis_lib.rcnfq_online.rc_nfq`.
 
-* :class:`RCNFQHyperparameters` -- Table 4.2 plus the knobs Chapter 8 varies
-  (full vs mini batch, the validation split), with :func:`preset` for the
-  settings of Figures 8.1-8.4 and 8.7.
+* :class:`RCNFQHyperparameters` -- what a fit uses: Table 4.2's γ, α_lr,
+  α_freq, α_iters, α_samples and α_drop, plus the knobs Chapter 8 varies (full
+  vs mini batch, the validation split), with :func:`preset` for the settings of
+  Figures 8.1-8.4 and 8.7. α_len and α_eps belong to the online loop
+  (:class:`thesis_lib.rcnfq_online.OnlineConfig`).
 * :class:`FittedQ` -- the Q-network Q and the target network Q̂ (lines 2-4) and
-  :meth:`FittedQ.fit`, the fitted-Q iterations between episodes (lines 15-24).
+  :meth:`FittedQ.fit`, the fitted-Q iterations after an episode (lines 15-24).
 * :func:`pattern_set` -- the training targets y = r + γ max_a' Q̂(s', a') (line 17).
 * :func:`select_action` -- ε-greedy selection (lines 9-10), with softmax as the
   option Section 9.3 proposes; it returns the predicted Q of a greedy action and
   NaN for a random one, like the 2016 ``q_predicted``.
 
-An online loop (Algorithm 3, lines 6-25) is then a few lines::
+Where this code departs from Algorithm 3 as printed
+----------------------------------------------------
+* **Line 17** prints y = r + γ·Q̂(s, a). That is not a Q-learning target (it
+  does not look at s'); the kit uses the NFQ/DQN target r + γ·max_a' Q̂(s', a'),
+  which the 2016 code computed too.
+* **Line 16** samples a batch D' of α_samples tuples from D every iteration. The
+  2016 code drew its tuples with replacement. The kit offers both readings
+  (``sampling``): ``"epoch"`` (the default) runs one Keras-style epoch over the
+  training tuples, shuffled, in mini-batches of α_samples; ``"bootstrap"`` draws
+  the iteration's tuples with replacement (as many as there are training
+  tuples, so an iteration costs the same) and then runs the same epoch over
+  them. With ``full_batch=True`` an iteration is one RMSprop step on the
+  gradient of all its tuples.
+* **Lines 19-23** (Q̂ ← Q when k is a multiple of α_freq) happen at the start of
+  iterations 0, α_freq, 2α_freq, ..., so each target period is α_freq iterations
+  long and Q̂ equals Q when the fit starts (line 4). The targets only change
+  when Q̂ does, so the pattern set is computed once per period and cached: the
+  same numbers at 1/α_freq of the cost.
+* **The parameters kept** are those with the lowest validation loss, loaded into
+  Q when the fit ends: Section 8.3.2 chose the next episode's parameters that
+  way; the printed algorithm keeps the last ones.
 
-    agent = FittedQ(preset("batch1"))
-    rng = np.random.default_rng(seed)
-    for i, epsilon in enumerate(agent.hyperparameters.epsilon_schedule):
-        ...  # for each step: a, q_pred = select_action(agent.q_values(frame), epsilon, rng)
-        buffer.append(episode)                       # line 14
-        history = agent.fit(buffer, hyperparameters=preset("batch2") if i else None)
-
-How this implementation reads Algorithm 3 (decisions, not facts from the thesis)
--------------------------------------------------------------------------------
+Other decisions (not facts from the thesis)
+-------------------------------------------
 * **Iteration = epoch.** Chapter 8 uses "iterations" and "epochs" for the same
-  thing. One iteration is one Keras-style ``fit`` epoch over the training tuples:
-  with ``full_batch=True`` a single RMSprop step on the gradient of all training
-  tuples (computed in chunks of ``chunk_size`` whose gradients are accumulated
-  into that one step); with ``full_batch=False`` one shuffled pass over the
-  training tuples in mini-batches of α_samples, one RMSprop step per mini-batch.
-  α_samples is not given in the thesis (nor in REFERENCE_NOTES.md); the default
-  128 is the default ``batch_size`` of Keras ``fit`` at the time, i.e. what the
-  2016 code used if it did not set one. This is an assumption; change
-  ``samples`` to test others.
-* **Target updates.** Q̂ ← Q happens at the start of iterations 0, α_freq,
-  2α_freq, ... ("if k is a multiple of α_freq"), so each target period is
-  α_freq iterations long and Q̂ equals Q when the fit starts (line 4). Because
-  the targets only change when Q̂ does, the pattern set is computed once per
-  period and cached, instead of once per iteration as line 17 reads literally:
-  the result is the same at 1/α_freq of the cost. max_a' uses
-  :meth:`QNetwork.q_all`, which evaluates the conv trunk once per state (the
-  2016 code ran the whole network once per action). The task is continuing, so
-  no tuple is terminal.
+  thing. α_samples is not given in the thesis; the default 128 is the default
+  ``batch_size`` of Keras ``fit`` at the time. Change ``samples`` to test others.
 * **Losses.** The training loss of an iteration is the MSE of the forward
   passes used for the update (dropout on, before the step, as Keras reports it;
   for mini-batches the tuple-weighted mean over the epoch). The validation loss
   is the MSE on the last ``validation_fraction`` of the tuples (not a random
-  subset, REFERENCE_NOTES.md) in eval mode (no dropout) after the step, against
-  the same cached targets. The parameters with the lowest validation loss are
-  kept and, by default, loaded into Q when the fit ends: that is how the thesis
-  chose the parameters for the next episode (Section 8.3.2).
+  subset; the 2016 code split it off the end) in eval mode (no dropout) after
+  the step, against the same cached targets. No tuple is terminal (the robot's
+  task is continuing).
 * **Optimizer.** RMSprop with the Keras 0.x defaults except the learning rate:
   ρ = 0.9, ε = 1e-6, no momentum. Keras 0.x adds ε *inside* the square root,
   θ ← θ - lr g / sqrt(a + ε), while ``torch.optim.RMSprop`` adds it outside,
@@ -58,11 +57,16 @@ How this implementation reads Algorithm 3 (decisions, not facts from the thesis)
 * **Each fit builds a fresh optimizer** (the learning rate changes between
   batches in Chapter 8) and starts from the current Q, so batch 2 starts "with
   the result of the first batch" (Section 8.3.2).
+* **Precision.** float32 by default. ``precision="bf16"`` runs the forward
+  passes under ``torch.autocast`` in bfloat16 (the CPU's AMX units); opt-in,
+  with its effect on the losses measured in ``benchmarks/rcnfq.py``.
 
-Frames stay uint8 on the device and are turned into float batches on the fly
-with :func:`thesis_lib.networks.preprocess_frames`, so 20,000 tuples take about
-80 MB. A fit with a ``checkpoint_dir`` writes an atomic checkpoint at every
-target update (and when stopped early) and resumes from it exactly.
+Speed (``benchmarks/rcnfq.py``): the conv trunk runs once per state for
+max_a' (:meth:`QNetwork.q_all`; the 2016 code ran the network once per action),
+the states are turned into float once per fit (:class:`FitBatch`), and the
+dropout masks cost a few bits per activation (:mod:`thesis_lib.dropout`). A fit
+with a ``checkpoint_dir`` writes an atomic checkpoint at every target update
+(and when stopped early) and resumes from it exactly.
 """
 
 from __future__ import annotations
@@ -71,6 +75,7 @@ import copy
 import hashlib
 import io
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -92,32 +97,30 @@ KERAS_DEFAULT_BATCH_SIZE = 128
 
 @dataclass(frozen=True)
 class RCNFQHyperparameters:
-    """Hyperparameters of RC-NFQ: Table 4.2, plus the choices Chapter 8 varies."""
+    """What one fit of RC-NFQ uses: Table 4.2's fitting rows, plus the choices Chapter 8 varies."""
 
     gamma: float = 0.99
-    """γ: discount factor for future rewards (0.99, REFERENCE_NOTES.md)."""
+    """γ: discount factor for future rewards (0.99, the 2016 code; Table 4.2 prints none)."""
     learning_rate: float = 1e-3
     """α_lr: RMSprop learning rate η (1e-3 for batch 1, 2.5e-5 later; Section 8.3)."""
     target_update_every: int = 200
     """α_freq: iterations between target-network updates Q̂ ← Q (200, later 400)."""
     iterations: int = 1000
     """α_iters: fitted-Q iterations (epochs) between episodes (1000 for batch 1)."""
-    episode_length: int = 5000
-    """α_len: time steps per episode (5000, Section 8.3.1)."""
-    episodes: int = 4
-    """α_eps: number of episodes (4, Section 8.3.1)."""
     samples: int = KERAS_DEFAULT_BATCH_SIZE
     """α_samples: mini-batch size when ``full_batch`` is False (not in the thesis;
-    128 is the Keras default). Ignored for full batch, where every training tuple
-    is used in each iteration."""
+    128 is the Keras default). Ignored for full batch, where every tuple of the
+    iteration enters one step."""
+    sampling: Literal["epoch", "bootstrap"] = "epoch"
+    """Algorithm 3, line 16: ``"epoch"`` uses every training tuple once per iteration
+    (shuffled for mini batches); ``"bootstrap"`` draws them with replacement, as the
+    2016 code did (see the module doc)."""
     dropout: float = 0.25
     """α_drop: dropout probability of the three dropout layers (0.25; 0 = off, Figure 8.7)."""
     full_batch: bool = True
     """Full-batch (one RMSprop step per iteration) or mini-batch RMSprop (Section 8.3.2)."""
     validation_fraction: float = 0.1
     """Fraction of tuples held out for validation: the LAST 10% (Section 8.3.1)."""
-    epsilon_schedule: tuple[float, ...] = (1.0, 0.5, 0.5, 0.2)
-    """ε per episode for ε-greedy exploration (Section 8.1); one entry per episode."""
     wiring: Literal["thesis", "published"] = "thesis"
     """Q-network wiring: ``"thesis"`` (ReLU after Dense 256, Table 8.2) or ``"published"``."""
     rmsprop_rho: float = 0.9
@@ -126,16 +129,17 @@ class RCNFQHyperparameters:
     """RMSprop fuzz factor (Keras 0.x default 1e-6; see ``rmsprop_variant``)."""
     rmsprop_variant: Literal["keras", "torch"] = "keras"
     """Where ε enters: ``"keras"`` sqrt(a + ε) (Keras 0.x) or ``"torch"`` sqrt(a) + ε."""
-    chunk_size: int = 512
-    """Tuples per forward/backward chunk (memory only; results do not depend on it
-    beyond floating-point summation order)."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """``"bf16"`` runs the forward passes under bfloat16 autocast (opt-in; see the module doc)."""
+    chunk_size: int = 1500
+    """Tuples per forward/backward chunk of a full-batch step (memory and speed only;
+    results depend on it only through floating-point summation order)."""
     seed: int = 0
     """One seed for initial weights, dropout masks and mini-batch order."""
     device: str | None = None
     """``"cpu"``, ``"cuda"``, ... or None for CUDA when present (``seed_everything``)."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "epsilon_schedule", tuple(float(e) for e in self.epsilon_schedule))
         problems = []
         if not 0.0 <= self.gamma < 1.0:
             problems.append(f"gamma (γ) must be in [0, 1), got {self.gamma}")
@@ -144,8 +148,6 @@ class RCNFQHyperparameters:
         for name, symbol in (
             ("target_update_every", "α_freq"),
             ("iterations", "α_iters"),
-            ("episode_length", "α_len"),
-            ("episodes", "α_eps"),
             ("samples", "α_samples"),
             ("chunk_size", "chunk"),
         ):
@@ -158,19 +160,14 @@ class RCNFQHyperparameters:
             problems.append(
                 f"validation_fraction must be in (0, 1), got {self.validation_fraction}"
             )
-        if len(self.epsilon_schedule) != self.episodes:
-            problems.append(
-                f"epsilon_schedule has {len(self.epsilon_schedule)} entries but episodes (α_eps) "
-                f"is {self.episodes}; give one ε per episode"
-            )
-        if any(not 0.0 <= e <= 1.0 for e in self.epsilon_schedule):
-            problems.append(f"every ε must be in [0, 1], got {self.epsilon_schedule}")
-        if self.wiring not in ("thesis", "published"):
-            problems.append(f"wiring must be 'thesis' or 'published', got {self.wiring!r}")
-        if self.rmsprop_variant not in ("keras", "torch"):
-            problems.append(
-                f"rmsprop_variant must be 'keras' or 'torch', got {self.rmsprop_variant!r}"
-            )
+        for name, allowed in (
+            ("sampling", ("epoch", "bootstrap")),
+            ("wiring", ("thesis", "published")),
+            ("rmsprop_variant", ("keras", "torch")),
+            ("precision", ("fp32", "bf16")),
+        ):
+            if getattr(self, name) not in allowed:
+                problems.append(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
         if not 0.0 <= self.rmsprop_rho < 1.0:
             problems.append(f"rmsprop_rho must be in [0, 1), got {self.rmsprop_rho}")
         if not self.rmsprop_epsilon >= 0:
@@ -179,9 +176,7 @@ class RCNFQHyperparameters:
             raise ValueError("invalid RC-NFQ hyperparameters:\n  " + "\n  ".join(problems))
 
     def to_dict(self) -> dict[str, Any]:
-        data = asdict(self)
-        data["epsilon_schedule"] = list(self.epsilon_schedule)
-        return data
+        return asdict(self)
 
 
 TABLE_4_2_SYMBOLS: dict[str, tuple[str, str]] = {
@@ -327,20 +322,16 @@ def select_action(
 # ---------------------------------------------------------------------------
 
 
-def _as_float_frames(frames: torch.Tensor) -> torch.Tensor:
-    return preprocess_frames(frames)
-
-
 @torch.no_grad()
 def q_all_frames(
     model: QNetwork, frames: torch.Tensor, index: torch.Tensor, chunk_size: int
 ) -> torch.Tensor:
-    """Q(s, ·) for ``frames[index]`` in eval mode, chunked: ``(len(index), n_actions)``."""
+    """Q(s, ·) for uint8 ``frames[index]`` in eval mode, chunked: ``(len(index), n_actions)``."""
     was_training = model.training
     model.eval()
     try:
         out = [
-            model.q_all(_as_float_frames(frames[index[i : i + chunk_size]]))
+            model.q_all(preprocess_frames(frames[index[i : i + chunk_size]]))
             for i in range(0, len(index), chunk_size)
         ]
     finally:
@@ -393,19 +384,15 @@ class FitHistory:
     def iterations_done(self) -> int:
         return len(self.train_loss)
 
-    def to_frame(self) -> pd.DataFrame:
-        """One row per iteration: iteration, train_loss, validation_loss, target_update, best."""
-        n = self.iterations_done
-        updates = set(self.target_updates)
-        return pd.DataFrame(
-            {
-                "iteration": np.arange(n),
-                "train_loss": self.train_loss,
-                "validation_loss": self.validation_loss,
-                "target_update": [k in updates for k in range(n)],
-                "best": [k == self.best_iteration for k in range(n)],
-            }
-        )
+    def record(self, iteration: int, train_loss: float, validation_loss: float) -> bool:
+        """Append one iteration's losses; True if it is the new best validation loss."""
+        self.train_loss.append(train_loss)
+        self.validation_loss.append(validation_loss)
+        if validation_loss < self.best_validation_loss:
+            self.best_validation_loss = validation_loss
+            self.best_iteration = iteration
+            return True
+        return False
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -417,6 +404,60 @@ class FitHistory:
 
 class _HasTransitions(Protocol):
     def transitions(self) -> Transitions: ...
+
+
+# ---------------------------------------------------------------------------
+# The data of one fit
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class FitBatch:
+    """The replay data of one fit, as tensors on the fit's device (Section 8.3.1).
+
+    The first ``n_train`` tuples train, the last ``n_validation`` validate. The
+    states are turned into float once (``preprocess_frames``), in tuple order, so a
+    full-batch step reads contiguous slices; the uint8 ``frames`` stay for the
+    pattern set, which needs s' once per target period.
+    """
+
+    frames: torch.Tensor
+    states: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    next_index: torch.Tensor
+    n_train: int
+    fingerprint: str
+
+    @classmethod
+    def prepare(
+        cls, transitions: Transitions, validation_fraction: float, n_actions: int, device
+    ) -> FitBatch:
+        n = len(transitions)
+        n_val = int(n * validation_fraction)
+        if n_val < 1 or n - n_val < 1:
+            raise ValueError(
+                f"{n} tuples are too few for a {validation_fraction:.0%} validation split "
+                f"(train {n - n_val}, validation {n_val}); collect more experience"
+            )
+        actions = np.asarray(transitions.actions)
+        if int(actions.min()) < 0 or int(actions.max()) >= n_actions:
+            raise ValueError(f"actions must be ids in 0..{n_actions - 1}")
+        frames = _tensor(transitions.frames).to(device)
+        state_index = torch.as_tensor(transitions.state_index, dtype=torch.long).to(device)
+        return cls(
+            frames=frames,
+            states=preprocess_frames(frames[state_index]),
+            actions=torch.as_tensor(actions, dtype=torch.long).to(device),
+            rewards=torch.as_tensor(transitions.rewards, dtype=torch.float32).to(device),
+            next_index=torch.as_tensor(transitions.next_index, dtype=torch.long).to(device),
+            n_train=n - n_val,
+            fingerprint=_fingerprint(transitions),
+        )
+
+    @property
+    def n_validation(self) -> int:
+        return len(self.actions) - self.n_train
 
 
 # ---------------------------------------------------------------------------
@@ -451,16 +492,79 @@ def _cpu_state(model: nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
 
+class _FitCheckpoint:
+    """The crash-safe state of one fit in ``<checkpoint_dir>/rcnfq_fit.pt``.
+
+    A checkpoint belongs to one fit: its data, settings and starting weights
+    (``identity``); another fit's checkpoint is refused. It holds Q, Q̂, the
+    optimizer, the history, the best parameters so far and every RNG the fit
+    draws from, so a resumed fit ends exactly where an uninterrupted one ends.
+    """
+
+    def __init__(self, checkpoint_dir: str | Path | None, identity: dict[str, Any]) -> None:
+        self.path = Path(checkpoint_dir) / CHECKPOINT_NAME if checkpoint_dir else None
+        self.identity = identity
+
+    def exists(self) -> bool:
+        return self.path is not None and self.path.exists()
+
+    def save(self, agent: FittedQ, fit: _FitState) -> None:
+        if self.path is None:
+            return
+        payload = {
+            "identity": self.identity,
+            "next_iteration": fit.next_iteration,
+            "q": _cpu_state(agent.q),
+            "q_target": _cpu_state(agent.q_target),
+            "optimizer": fit.optimizer.state_dict(),
+            "history": fit.history.to_dict(),
+            "best_state": fit.best_state,
+            "rng_torch": torch.get_rng_state(),
+            "rng_cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+            "rng_sampler": fit.sampler.get_state(),
+        }
+        _atomic_save(payload, self.path)
+
+    def restore(self, agent: FittedQ, fit: _FitState) -> None:
+        state = torch.load(self.path, map_location="cpu", weights_only=True)
+        if state["identity"] != self.identity:
+            raise ValueError(
+                f"{self.path} belongs to a different fit (other data, settings or starting "
+                "weights); delete it or choose another checkpoint_dir"
+            )
+        agent.q.load_state_dict(state["q"])
+        agent.q_target.load_state_dict(state["q_target"])
+        fit.optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["rng_torch"])
+        if torch.cuda.is_available() and state["rng_cuda"]:
+            torch.cuda.set_rng_state_all(state["rng_cuda"])
+        fit.sampler.set_state(state["rng_sampler"])
+        fit.history = FitHistory.from_dict(state["history"])
+        fit.best_state = state["best_state"]
+        fit.next_iteration = int(state["next_iteration"])
+
+
+@dataclass
+class _FitState:
+    """What changes during a fit besides Q and Q̂ (checkpointed by :class:`_FitCheckpoint`)."""
+
+    optimizer: torch.optim.Optimizer
+    sampler: torch.Generator
+    history: FitHistory
+    best_state: dict[str, torch.Tensor]
+    next_iteration: int = 0
+
+
 class FittedQ:
     """Q and Q̂ of Algorithm 3 (lines 2-4) and the fitted-Q iterations (lines 15-24).
 
     ``FittedQ(hp)`` seeds everything with ``hp.seed`` (:func:`seed_everything`,
     which reseeds the global ``random``/``numpy``/``torch`` generators; build the
-    agent before seeding an environment) and builds Q with Glorot-uniform
+    agent before seeding an environment) and builds Q with Keras's Glorot-uniform
     weights and Q̂ = Q. Dropout masks come from the global torch generator,
-    mini-batch order from a private one. Each :meth:`fit` trains
-    Q on the whole replay buffer D; :meth:`q_values` gives Q(s, ·) for action
-    selection. ``histories`` keeps the :class:`FitHistory` of every fit.
+    mini-batch order from a private one. Each :meth:`fit` trains Q on the replay
+    data it is given; :meth:`q_values` gives Q(s, ·) for action selection.
+    ``histories`` keeps the :class:`FitHistory` of every finished fit.
     """
 
     def __init__(self, hyperparameters: RCNFQHyperparameters | None = None) -> None:
@@ -496,10 +600,6 @@ class FittedQ:
     ) -> tuple[int, float]:
         """:func:`select_action` on Q(frame, ·); draws from ``rng`` only (not torch)."""
         return select_action(self.q_values(frame), epsilon, rng, softmax_temperature)
-
-    def epsilon(self, episode: int) -> float:
-        """ε for episode ``episode`` (0-based) from the schedule of Section 8.1."""
-        return self.hyperparameters.epsilon_schedule[episode]
 
     # -- persistence ---------------------------------------------------------
 
@@ -547,12 +647,14 @@ class FittedQ:
         progress: bool = True,
         stop_after: int | None = None,
         restore_best: bool = True,
+        on_iteration: Callable[[int, FitHistory], Any] | None = None,
     ) -> FitHistory:
-        """Run α_iters fitted-Q iterations on the replay buffer D (Algorithm 3, lines 15-24).
+        """Run α_iters fitted-Q iterations on the replay data (Algorithm 3, lines 15-24).
 
         Args:
-            data: the replay buffer: a :class:`Transitions` or anything with
+            data: the tuples to fit: a :class:`Transitions` or anything with
                 ``.transitions()`` (an :class:`~thesis_lib.data.ExperienceSet`).
+                The last ``validation_fraction`` of them validate.
             hyperparameters: settings for this fit (e.g. ``preset("batch2")``);
                 default: the current ones. The wiring cannot change.
             checkpoint_dir: if given, a checkpoint is written there at every
@@ -562,77 +664,30 @@ class FittedQ:
             progress: show a tqdm bar with each iteration's losses.
             stop_after: stop after this many iterations in total (a checkpoint is
                 written); call ``fit`` again with the same ``checkpoint_dir`` (on this
-                or a fresh ``FittedQ`` with the same settings) to go on. Without a
-                checkpoint_dir the next ``fit`` starts a new fit from the current Q.
+                or a fresh ``FittedQ`` with the same settings) to go on.
             restore_best: load the parameters with the lowest validation loss into
                 Q at the end (what the thesis kept for the next episode).
+            on_iteration: called as ``on_iteration(k, history)`` after iteration k
+                (e.g. to report progress from a worker process).
         """
         if hyperparameters is not None:
             self._use(hyperparameters)
         hp = self.hyperparameters
         transitions = data if isinstance(data, Transitions) else data.transitions()
-        n = len(transitions)
-        n_val = int(n * hp.validation_fraction)
-        n_train = n - n_val
-        if n_val < 1 or n_train < 1:
-            raise ValueError(
-                f"{n} tuples are too few for a {hp.validation_fraction:.0%} validation split "
-                f"(train {n_train}, validation {n_val}); collect more experience"
-            )
-        if int(transitions.actions.min()) < 0 or int(transitions.actions.max()) >= self.q.n_actions:
-            raise ValueError(f"actions must be ids in 0..{self.q.n_actions - 1}")
-        dev = self.device
-        frames = _tensor(transitions.frames).to(dev)
-        s_idx = torch.as_tensor(transitions.state_index, dtype=torch.long).to(dev)
-        sp_idx = torch.as_tensor(transitions.next_index, dtype=torch.long).to(dev)
-        actions = torch.as_tensor(transitions.actions, dtype=torch.long).to(dev)
-        rewards = torch.as_tensor(transitions.rewards, dtype=torch.float32).to(dev)
-        train = torch.arange(n_train, device=dev)
-        val = torch.arange(n_train, n, device=dev)
-
-        optimizer = make_optimizer(self.q, hp)
-        shuffle = torch.Generator().manual_seed(hp.seed + 7919 * (len(self.histories) + 1))
-        history = FitHistory(n_train=n_train, n_validation=n_val, hyperparameters=hp.to_dict())
-        best_state = _cpu_state(self.q)
-        start = 0
-
-        ckpt_path = Path(checkpoint_dir) / CHECKPOINT_NAME if checkpoint_dir else None
-        identity = {
-            "data": _fingerprint(transitions),
-            "start_model": self._interrupted.pop(str(ckpt_path), None)
-            or _model_fingerprint(self.q),
-            "hyperparameters": {k: v for k, v in hp.to_dict().items() if k != "device"},
-        }
-        if ckpt_path is not None and ckpt_path.exists():
-            state = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-            if state["identity"] != identity:
-                raise ValueError(
-                    f"{ckpt_path} belongs to a different fit (other data, settings or starting "
-                    "weights); delete it or choose another checkpoint_dir"
-                )
-            start = self._restore(state, optimizer, shuffle)
-            history = FitHistory.from_dict(state["history"])
-            best_state = state["best_state"]
-
-        def checkpoint(next_iteration: int) -> None:
-            if ckpt_path is None:
-                return
-            payload = {
-                "identity": identity,
-                "next_iteration": next_iteration,
-                "q": _cpu_state(self.q),
-                "q_target": _cpu_state(self.q_target),
-                "optimizer": optimizer.state_dict(),
-                "history": history.to_dict(),
-                "best_state": best_state,
-                "rng_torch": torch.get_rng_state(),
-                "rng_cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
-                "rng_shuffle": shuffle.get_state(),
-            }
-            _atomic_save(payload, ckpt_path)
-
-        stop = hp.iterations if stop_after is None else min(stop_after, hp.iterations)
-        stop = max(stop, start)  # never step a checkpoint backwards
+        batch = FitBatch.prepare(transitions, hp.validation_fraction, self.q.n_actions, self.device)
+        fit = _FitState(
+            optimizer=make_optimizer(self.q, hp),
+            sampler=torch.Generator().manual_seed(hp.seed + 7919 * (len(self.histories) + 1)),
+            history=FitHistory(
+                n_train=batch.n_train, n_validation=batch.n_validation, hyperparameters=hp.to_dict()
+            ),
+            best_state=_cpu_state(self.q),
+        )
+        checkpoint = self._checkpoint(checkpoint_dir, batch, hp)
+        if checkpoint.exists():
+            checkpoint.restore(self, fit)
+        start = fit.next_iteration
+        stop = max(start, hp.iterations if stop_after is None else min(stop_after, hp.iterations))
         targets: torch.Tensor | None = None
         bar = tqdm(
             range(start, stop),
@@ -643,89 +698,107 @@ class FittedQ:
             leave=False,
         )
         for k in bar:
-            if k % hp.target_update_every == 0:
+            if k % hp.target_update_every == 0:  # lines 19-23: Q̂ ← Q
                 if k > start:
-                    checkpoint(k)
+                    fit.next_iteration = k
+                    checkpoint.save(self, fit)
                 self.q_target.load_state_dict(self.q.state_dict())
-                history.target_updates.append(k)
+                fit.history.target_updates.append(k)
                 targets = None
-            if targets is None:  # new period, or resuming in the middle of one
+            if targets is None:  # line 17, once per target period
                 targets = pattern_set(
-                    self.q_target, frames, rewards, sp_idx, hp.gamma, hp.chunk_size
+                    self.q_target, batch.frames, batch.rewards, batch.next_index, hp.gamma
                 )
-            train_loss = self._train_iteration(
-                frames, s_idx, actions, targets, train, optimizer, shuffle
+            train_loss = self._train_iteration(batch, targets, fit)  # lines 16 and 18
+            if fit.history.record(k, train_loss, self._validation_loss(batch, targets)):
+                fit.best_state = _cpu_state(self.q)
+            if on_iteration is not None:
+                on_iteration(k, fit.history)
+            bar.set_postfix(
+                train=f"{train_loss:.4f}",
+                val=f"{fit.history.validation_loss[-1]:.4f}",
+                refresh=False,
             )
-            val_loss = self._loss(frames, s_idx, actions, targets, val)
-            history.train_loss.append(train_loss)
-            history.validation_loss.append(val_loss)
-            if val_loss < history.best_validation_loss:
-                history.best_validation_loss = val_loss
-                history.best_iteration = k
-                best_state = _cpu_state(self.q)
-            bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}", refresh=False)
         bar.close()
-        if stop > start or ckpt_path is None or not ckpt_path.exists():
-            checkpoint(stop)
-        if stop < hp.iterations and ckpt_path is not None:
-            self._interrupted[str(ckpt_path)] = identity["start_model"]
-        if stop == hp.iterations:
-            self.histories.append(history)
-            if restore_best:
-                self.q.load_state_dict(best_state)
-        return history
+        fit.next_iteration = stop
+        if stop > start or not checkpoint.exists():
+            checkpoint.save(self, fit)
+        return self._finish(fit, checkpoint, stop, restore_best)
 
-    def _restore(
-        self, state: dict[str, Any], optimizer: torch.optim.Optimizer, shuffle: torch.Generator
-    ) -> int:
-        self.q.load_state_dict(state["q"])
-        self.q_target.load_state_dict(state["q_target"])
-        optimizer.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["rng_torch"])
-        if torch.cuda.is_available() and state["rng_cuda"]:
-            torch.cuda.set_rng_state_all(state["rng_cuda"])
-        shuffle.set_state(state["rng_shuffle"])
-        return int(state["next_iteration"])
+    def _checkpoint(
+        self, checkpoint_dir: str | Path | None, batch: FitBatch, hp: RCNFQHyperparameters
+    ) -> _FitCheckpoint:
+        key = str(Path(checkpoint_dir) / CHECKPOINT_NAME) if checkpoint_dir else None
+        identity = {
+            "data": batch.fingerprint,
+            # an interrupted fit resumes from the weights it started with, not the current Q
+            "start_model": self._interrupted.pop(key, None) or _model_fingerprint(self.q),
+            "hyperparameters": {k: v for k, v in hp.to_dict().items() if k != "device"},
+        }
+        return _FitCheckpoint(checkpoint_dir, identity)
 
-    def _predict(self, frames, s_idx, actions, rows) -> torch.Tensor:
-        return self.q(_as_float_frames(frames[s_idx[rows]]), actions[rows])
+    def _finish(
+        self, fit: _FitState, checkpoint: _FitCheckpoint, stop: int, restore_best: bool
+    ) -> FitHistory:
+        if stop < self.hyperparameters.iterations:
+            if checkpoint.path is not None:
+                self._interrupted[str(checkpoint.path)] = checkpoint.identity["start_model"]
+            return fit.history
+        self.histories.append(fit.history)
+        if restore_best:
+            self.q.load_state_dict(fit.best_state)
+        return fit.history
 
-    def _train_iteration(self, frames, s_idx, actions, targets, train, optimizer, shuffle) -> float:
+    def _iteration_rows(self, n_train: int, sampler: torch.Generator) -> torch.Tensor | None:
+        """Line 16: the training tuples of one iteration, in order; None = all, as stored."""
+        hp = self.hyperparameters
+        if hp.sampling == "bootstrap":
+            return torch.randint(0, n_train, (n_train,), generator=sampler)
+        if hp.full_batch:
+            return None
+        return torch.randperm(n_train, generator=sampler)
+
+    def _squared_errors(self, batch: FitBatch, targets: torch.Tensor, rows) -> torch.Tensor:
+        """(Q(s, a) - y)² for ``rows`` (a slice or an index tensor) of the batch."""
+        with torch.autocast(
+            self.device.type, dtype=torch.bfloat16, enabled=self.hyperparameters.precision == "bf16"
+        ):
+            predicted = self.q(batch.states[rows], batch.actions[rows])
+        return (predicted.float() - targets[rows]).pow(2)
+
+    def _train_iteration(self, batch: FitBatch, targets: torch.Tensor, fit: _FitState) -> float:
+        """Lines 16 and 18: one RMSprop step on all tuples, or one epoch of mini-batch steps."""
         hp = self.hyperparameters
         self.q.train()
-        n_train = len(train)
+        n_train = batch.n_train
+        order = self._iteration_rows(n_train, fit.sampler)
+        if order is not None:
+            order = order.to(self.device)
+        step = n_train if hp.full_batch else hp.samples
         total = 0.0
-        if hp.full_batch:
-            optimizer.zero_grad(set_to_none=True)
-            for i in range(0, n_train, hp.chunk_size):
-                rows = train[i : i + hp.chunk_size]
-                squared = (self._predict(frames, s_idx, actions, rows) - targets[rows]).pow(2).sum()
-                (squared / n_train).backward()
+        for first in range(0, n_train, step):
+            last = min(first + step, n_train)
+            fit.optimizer.zero_grad(set_to_none=True)
+            for i in range(first, last, hp.chunk_size):  # chunks of one step's gradient
+                j = min(i + hp.chunk_size, last)
+                rows = slice(i, j) if order is None else order[i:j]
+                squared = self._squared_errors(batch, targets, rows).sum()
+                (squared / (last - first)).backward()
                 total += float(squared.detach())
-            optimizer.step()
-            return total / n_train
-        order = train[torch.randperm(n_train, generator=shuffle).to(train.device)]
-        for i in range(0, n_train, hp.samples):
-            rows = order[i : i + hp.samples]
-            optimizer.zero_grad(set_to_none=True)
-            loss = (self._predict(frames, s_idx, actions, rows) - targets[rows]).pow(2).mean()
-            loss.backward()
-            optimizer.step()
-            total += float(loss.detach()) * len(rows)
+            fit.optimizer.step()
         return total / n_train
 
     @torch.no_grad()
-    def _loss(self, frames, s_idx, actions, targets, rows) -> float:
-        """MSE in eval mode (no dropout) on ``rows``."""
+    def _validation_loss(self, batch: FitBatch, targets: torch.Tensor) -> float:
+        """MSE in eval mode (no dropout) on the validation tuples."""
         self.q.eval()
         total = 0.0
-        for i in range(0, len(rows), self.hyperparameters.chunk_size):
-            part = rows[i : i + self.hyperparameters.chunk_size]
-            total += float(
-                (self._predict(frames, s_idx, actions, part) - targets[part]).pow(2).sum()
-            )
+        n = len(batch.actions)
+        for i in range(batch.n_train, n, self.hyperparameters.chunk_size):
+            rows = slice(i, min(i + self.hyperparameters.chunk_size, n))
+            total += float(self._squared_errors(batch, targets, rows).sum())
         self.q.train()
-        return total / len(rows)
+        return total / batch.n_validation
 
 
 def _atomic_save(payload: dict[str, Any], path: Path) -> None:

@@ -1,11 +1,11 @@
 """The online loop of RC-NFQ (Algorithm 3, lines 6-25, Section 4.3) on the robot of Chapter 6.
 
-For each of α_eps episodes: run α_len time steps choosing actions ε-greedily
-from the current Q (lines 8-13), record per step the action a, the reward r,
-the ε in force and the predicted Q of a greedy action (NaN for a random one, the
-2016 ``q_predicted``), append the episode to the replay buffer D (line 14) and
-fit Q on all of D (lines 15-24) with the settings Chapter 8 chose for that
-batch (Section 8.3.2):
+:func:`rc_nfq` is Algorithm 3 itself. For each of α_eps episodes it runs α_len
+time steps choosing actions ε-greedily from the current Q (lines 8-13),
+recording per step the action a, the reward r, the ε in force and the predicted
+Q of a greedy action (NaN for a random one, the 2016 ``q_predicted``). It
+appends the episode to the replay buffer D (line 14) and fits Q (lines 15-24)
+with the settings Chapter 8 chose for that batch (Section 8.3.2):
 
 * after episode 1: ``preset("batch1")`` -- 1000 iterations, full batch, η = 1e-3,
   Q̂ every 200 (Figure 8.1);
@@ -14,9 +14,31 @@ batch (Section 8.3.2):
 * after episode 3: ``preset("batch3")`` -- the same with mini batches (Figure
   8.4, the mini-batch result was kept).
 
+**Which tuples a fit sees** (``OnlineConfig.replay``). Section 8.3.1: "The data
+from each episode forms a batch for training. Each batch consists of 5000 time
+steps, and the data is split into 90% training and 10% validation sets." The
+2016 server trained on one episode's history at a time too, carrying the
+weights over. So by default (``replay="episode"``) fit k trains on episode k's
+4500 first tuples and validates on its last 500. ``replay="accumulate"`` reads
+Algorithm 3's line 14 literally instead: fit k sees all of D so far (4500, then
+9000, then 13500 training tuples), validating on the last 10 % of D.
+
 The thesis reports four episodes and three fits (no fit after the last
 episode, whose data only enters Tables 8.4 and 8.5); ``fit_after_last`` adds
 the fourth fit Algorithm 3 would run.
+
+**Side fits.** Chapter 8 compares settings on the same batch from the same
+start: the learning-rate sweep of Figure 8.2, the other batch mode in Figures
+8.3 and 8.4, and the no-dropout run of Figure 8.7. A :class:`SideFit` names
+one: the batch of loop fit k, the agent as it was before that fit, other
+hyperparameters. They do not change the loop; they are submitted as soon as
+their inputs exist, so they run beside it.
+
+**Fits run side by side** (:class:`FitRunner`): ``workers=2`` runs two fits at
+once in spawned processes, each on ``torch_threads`` threads (1 by default).
+Every fit is seeded from the run's seed and its own name, reads its inputs from
+the run folder and writes its results there, so the numbers are identical for
+any number of workers.
 
 Two transports behind one interface (:class:`Transport`):
 
@@ -30,25 +52,31 @@ Both seed episode ``i`` the same way (start pose and motion noise from
 :func:`episode_seed`) and, with the default ``jpeg_quality=90``, pass each frame
 through the same JPEG round trip, so the two give the same kind of data.
 
-Checkpoints (decisions of this kit): with a ``checkpoint_dir`` the loop writes
-each finished episode (kit experience format) and the agent after each episode
-and each fit, and a ``progress.json`` last; every fit also checkpoints inside
-itself (:meth:`thesis_lib.rcnfq.FittedQ.fit`). A crashed run called again with
-the same config resumes at the last finished stage and ends exactly where an
-uninterrupted run ends: each episode draws its random actions from its own
-generator (:func:`episode_seed`) and each fit seeds torch from the seed and the
-fit's number, so no stage depends on RNG state left behind by an earlier one.
+**Checkpoints** (:class:`RunFolder`, decisions of this kit). Everything a run
+makes is a file in its folder, written atomically, and its existence says the
+step is done: ``episode_<i>/`` (kit experience format) with
+``episode_<i>.json``; ``agent_before_fit_<k>.pt``; ``fits/<name>/`` with
+``history.json`` and ``agent.pt`` for each loop and side fit (and, while a fit
+runs, its own checkpoint, :meth:`thesis_lib.rcnfq.FittedQ.fit`). A crashed run
+called again with the same config resumes where it stopped and ends exactly
+where an uninterrupted run ends: each episode draws its random actions from
+its own generator (:func:`episode_seed`) and each fit seeds torch from the seed
+and its name, so nothing depends on RNG state left behind by an earlier step.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 import json
 import shutil
 import subprocess
+import tempfile
 import time
+import zlib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any, Literal, Protocol, Self
 
 import numpy as np
 import torch
@@ -58,15 +86,22 @@ from thesis_lib.data.experience import Episode, ExperienceSet, load_experience, 
 from thesis_lib.files import atomic_write_bytes
 from thesis_lib.rcnfq import FitHistory, FittedQ, RCNFQHyperparameters, preset, select_action
 from thesis_lib.seeding import sub_seed
+from thesis_lib.worker_pool import spawn_pool, stop_pool
 
-PROGRESS = "progress.json"
 THESIS_FIT_PRESETS = ("batch1", "batch2", "batch3")
 """Section 8.3.2: the settings kept after episodes 1, 2 and 3."""
+RUN_FILE = "run.json"
 
 
 def episode_seed(seed: int, episode: int) -> int:
     """The seed of episode ``episode`` (0-based): start pose, motion noise, random actions."""
     return sub_seed(seed, episode)
+
+
+def fit_seed(seed: int, name: str) -> int:
+    """The torch seed of the fit called ``name`` (dropout masks; mini-batch order is the
+    fitter's own generator)."""
+    return sub_seed(seed, 1000 + zlib.crc32(name.encode()) % 1_000_000)
 
 
 def scaled(hp: RCNFQHyperparameters, iteration_scale: float) -> RCNFQHyperparameters:
@@ -95,6 +130,9 @@ class OnlineConfig:
     """α_len: time steps per episode (5000, Section 8.3.1)."""
     epsilon_schedule: tuple[float, ...] = (1.0, 0.5, 0.5, 0.2)
     """ε per episode (Section 8.1, Table 8.4)."""
+    replay: Literal["episode", "accumulate"] = "episode"
+    """The tuples of fit k: ``"episode"``, episode k's (Section 8.3.1, the default), or
+    ``"accumulate"``, all of D so far (Algorithm 3, line 14, read literally)."""
     fit_presets: tuple[str, ...] = THESIS_FIT_PRESETS
     """Preset (:data:`thesis_lib.rcnfq.PRESETS`) of the fit after episode k; the last
     entry is reused for later fits."""
@@ -122,12 +160,11 @@ class OnlineConfig:
     episode's start, motion noise and random actions."""
     device: str | None = None
     """Torch device (None: CUDA when present)."""
-    torch_threads: int | None = None
-    """CPU threads for the fits (None: leave torch's setting, which is the core count).
-    Results depend on it (floating-point summation order), so pin it (e.g. 1) for data
-    that must come out the same on every machine. Speed varies with load: on this busy
-    2-core machine 1 thread measured from ~10x faster to ~1.3x slower than 2
-    (``benchmarks/rcnfq.py --threads 1,2``). Episodes always run inference with 1 thread (one frame per pass)."""
+    torch_threads: int | None = 1
+    """CPU threads of each fit. Results depend on it (floating-point summation order),
+    so it is pinned: 1 by default, which lets two fits share a 2-core machine
+    (``workers=2``). None leaves torch's setting. Episodes always run inference with
+    1 thread (one frame per pass)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "epsilon_schedule", tuple(float(e) for e in self.epsilon_schedule))
@@ -137,8 +174,12 @@ class OnlineConfig:
                 f"epsilon_schedule has {len(self.epsilon_schedule)} entries for "
                 f"{self.episodes} episodes; give one ε per episode"
             )
+        if any(not 0.0 <= e <= 1.0 for e in self.epsilon_schedule):
+            raise ValueError(f"every ε must be in [0, 1], got {self.epsilon_schedule}")
         if self.episode_length < 2:
             raise ValueError(f"episode_length must be at least 2, got {self.episode_length}")
+        if self.replay not in ("episode", "accumulate"):
+            raise ValueError(f"replay must be 'episode' or 'accumulate', got {self.replay!r}")
         if self.transport not in ("inprocess", "zmq"):
             raise ValueError(f"transport must be 'inprocess' or 'zmq', got {self.transport!r}")
         if self.transport == "zmq" and self.jpeg_quality is None:
@@ -154,15 +195,7 @@ class OnlineConfig:
     def fit_hyperparameters(self, k: int) -> RCNFQHyperparameters:
         """Settings of the fit after episode ``k`` (0-based)."""
         name = self.fit_presets[min(k, len(self.fit_presets) - 1)]
-        hp = preset(
-            name,
-            seed=self.seed,
-            device=self.device,
-            episodes=self.episodes,
-            episode_length=self.episode_length,
-            epsilon_schedule=self.epsilon_schedule,
-            **self.fit_overrides,
-        )
+        hp = preset(name, seed=self.seed, device=self.device, **self.fit_overrides)
         return scaled(hp, self.iteration_scale)
 
     def to_dict(self) -> dict[str, Any]:
@@ -170,6 +203,18 @@ class OnlineConfig:
         data["epsilon_schedule"] = list(self.epsilon_schedule)
         data["fit_presets"] = list(self.fit_presets)
         return data
+
+
+@dataclass(frozen=True)
+class SideFit:
+    """A fit beside the loop: loop fit ``after_episode``'s batch and starting agent,
+    other hyperparameters (Figures 8.2-8.4, 8.7). ``max_steps`` cuts each episode of
+    the batch to its first steps (a small subset for quick sweeps)."""
+
+    name: str
+    after_episode: int
+    hyperparameters: RCNFQHyperparameters
+    max_steps: int | None = None
 
 
 # ---------------------------------------------------------------------------
@@ -293,58 +338,6 @@ def make_transport(config: OnlineConfig) -> Transport:
     return InProcessTransport(config) if config.transport == "inprocess" else ZmqTransport(config)
 
 
-# ---------------------------------------------------------------------------
-# The loop
-# ---------------------------------------------------------------------------
-
-
-@dataclass
-class OnlineRun:
-    """What the online loop produced: D, the agent, and the per-episode records.
-
-    ``experience.episodes[i]`` carries a, r, ε and q_predicted of episode i;
-    ``histories[k]`` is the fit after episode k; ``episode_info[i]`` holds the
-    reward parts, bumper steps and wall time of episode i.
-    """
-
-    config: OnlineConfig
-    experience: ExperienceSet
-    agent: FittedQ
-    histories: list[FitHistory]
-    episode_info: list[dict[str, Any]]
-    wall_time: float = 0.0
-    checkpoint_dir: Path | None = None
-
-    def rewards_per_episode(self) -> list[np.ndarray]:
-        return [e.rewards for e in self.experience.episodes]
-
-    def actions_per_episode(self) -> list[np.ndarray]:
-        return [e.actions for e in self.experience.episodes]
-
-    def q_predicted_per_episode(self) -> list[np.ndarray]:
-        return [e.q_predicted for e in self.experience.episodes]
-
-    def agent_before_fit(self, k: int) -> FittedQ:
-        """The agent as it was before the fit after episode ``k`` (needs a checkpoint_dir),
-        e.g. to fit the same data with other settings (Figures 8.2-8.4)."""
-        if self.checkpoint_dir is None:
-            raise ValueError("agent_before_fit needs a run made with a checkpoint_dir")
-        return FittedQ.load(self.checkpoint_dir / f"agent_after_episode_{k}.pt", self.config.device)
-
-
-def _stages(config: OnlineConfig) -> list[tuple[str, int]]:
-    out = []
-    for i in range(config.episodes):
-        out.append(("episode", i))
-        if i < config.n_fits():
-            out.append(("fit", i))
-    return out
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
-
-
 def run_episode(
     agent: FittedQ,
     transport: Transport,
@@ -408,102 +401,304 @@ def run_episode(
     return record, info
 
 
-def run_online(
+# ---------------------------------------------------------------------------
+# Fits as jobs: inputs and outputs are files, so any process can run them
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FitJob:
+    """One fit: start from ``start_agent``, fit the episodes in ``episode_dirs``
+    (each cut to ``max_steps``), write ``folder/history.json`` and ``folder/agent.pt``."""
+
+    name: str
+    start_agent: str
+    episode_dirs: tuple[str, ...]
+    hyperparameters: RCNFQHyperparameters
+    seed: int
+    folder: str
+    torch_threads: int | None = 1
+    max_steps: int | None = None
+
+    @property
+    def history_path(self) -> Path:
+        return Path(self.folder) / "history.json"
+
+    @property
+    def agent_path(self) -> Path:
+        return Path(self.folder) / "agent.pt"
+
+    def done(self) -> bool:
+        return self.history_path.exists()
+
+
+def run_fit_job(job: FitJob, progress: bool = False) -> FitHistory:
+    """Run ``job`` (in this process or a worker); a finished job is read back, not rerun."""
+    if job.done():
+        return FitHistory.from_dict(json.loads(job.history_path.read_text()))
+    agent = FittedQ.load(job.start_agent, job.hyperparameters.device)
+    data = ExperienceSet()
+    for directory in job.episode_dirs:
+        data.append(load_experience(directory))
+    if job.max_steps is not None:
+        data = first_steps(data, job.max_steps)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(job.torch_threads or threads)
+    torch.manual_seed(job.seed)
+    folder = Path(job.folder)
+    try:
+        history = agent.fit(
+            data,
+            hyperparameters=job.hyperparameters,
+            checkpoint_dir=folder / "checkpoint",
+            progress=progress,
+            on_iteration=_ProgressFile(folder / "progress.json"),
+        )
+    finally:
+        torch.set_num_threads(threads)
+    agent.save(job.agent_path)
+    _write_json(job.history_path, history.to_dict())  # last: its existence means "done"
+    shutil.rmtree(folder / "checkpoint", ignore_errors=True)
+    return history
+
+
+class _ProgressFile:
+    """Writes a fit's iteration count and last losses for the parent's progress bar."""
+
+    def __init__(self, path: Path, every: int = 10) -> None:
+        self.path, self.every = path, every
+
+    def __call__(self, iteration: int, history: FitHistory) -> None:
+        if iteration % self.every == 0:
+            _write_json(
+                self.path,
+                {"iterations": history.iterations_done, "val": history.validation_loss[-1]},
+            )
+
+
+class FitRunner:
+    """Runs :class:`FitJob` s: in this process (``workers=1``), or side by side in
+    ``workers`` spawned processes. A worker that dies raises ``BrokenProcessPool``
+    from :meth:`result` instead of hanging; leaving the ``with`` block on an error
+    terminates the other workers."""
+
+    def __init__(self, workers: int = 1, progress: bool = True) -> None:
+        if int(workers) < 1:
+            raise ValueError(f"workers = {workers}: must be >= 1")
+        self.workers = int(workers)
+        self.progress = progress
+        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
+        self._jobs: dict[concurrent.futures.Future, FitJob] = {}
+        self._bar: Any = None
+
+    def __enter__(self) -> Self:
+        if self.workers > 1:
+            self._pool = spawn_pool(self.workers)
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if self._bar is not None:
+            self._bar.close()
+        if self._pool is None:
+            return
+        if exc_type is not None:
+            stop_pool(self._pool)  # stop the other fits now; their checkpoints let a rerun resume
+        else:
+            self._pool.shutdown()
+
+    def submit(self, job: FitJob) -> concurrent.futures.Future:
+        if self._pool is None or job.done():
+            future: concurrent.futures.Future = concurrent.futures.Future()
+            future.set_result(run_fit_job(job, self.progress and not job.done()))
+        else:
+            future = self._pool.submit(run_fit_job, job)
+        self._jobs[future] = job
+        return future
+
+    def result(self, future: concurrent.futures.Future, poll_s: float = 2.0) -> FitHistory:
+        """Wait for ``future``, showing every running job's progress meanwhile."""
+        while not future.done():
+            concurrent.futures.wait([future], timeout=poll_s)
+            self._show()
+        self._show()
+        return future.result()
+
+    def _show(self) -> None:
+        if not self.progress or self._pool is None:
+            return
+        total = sum(job.hyperparameters.iterations for job in self._jobs.values())
+        done, running = 0, []
+        for future, job in self._jobs.items():
+            if future.done():
+                done += job.hyperparameters.iterations
+                continue
+            path = Path(job.folder) / "progress.json"
+            with contextlib.suppress(OSError, ValueError):
+                state = json.loads(path.read_text())
+                done += state["iterations"]
+                running.append(f"{job.name} {state['iterations']} val {state['val']:.3f}")
+        if self._bar is None:
+            self._bar = tqdm(total=total, desc="RC-NFQ fits (iterations)")
+        self._bar.total = total
+        self._bar.n = done
+        self._bar.set_postfix_str("; ".join(running))
+        self._bar.refresh()
+
+
+# ---------------------------------------------------------------------------
+# The run folder: every step is a file, and a file that exists is a step done
+# ---------------------------------------------------------------------------
+
+
+class RunFolder:
+    """The files of one online run (see the module doc, "Checkpoints")."""
+
+    def __init__(self, path: Path, config: OnlineConfig) -> None:
+        self.path = path
+        self.config = config
+        path.mkdir(parents=True, exist_ok=True)
+        run_file = path / RUN_FILE
+        if run_file.exists():
+            recorded = json.loads(run_file.read_text())["config"]
+            if recorded != config.to_dict():
+                raise ValueError(
+                    f"{path} holds a run with another config:\n  {recorded}\n"
+                    f"  not {config.to_dict()}\ndelete it or choose another checkpoint_dir"
+                )
+        else:
+            _write_json(run_file, {"config": config.to_dict()})
+
+    def episode_dir(self, i: int) -> Path:
+        return self.path / f"episode_{i:03d}"
+
+    def has_episode(self, i: int) -> bool:
+        return (self.path / f"episode_{i:03d}.json").exists()
+
+    def save_episode(self, i: int, episode: Episode, info: dict[str, Any]) -> None:
+        write_experience(
+            ExperienceSet([episode]),
+            self.episode_dir(i),
+            generator=f"rcnfq_online episode {i + 1}",
+            seed=self.config.seed,
+            overwrite=True,
+        )
+        _write_json(self.path / f"episode_{i:03d}.json", info)  # last: the episode is done
+
+    def episode(self, i: int) -> tuple[ExperienceSet, dict[str, Any]]:
+        info = json.loads((self.path / f"episode_{i:03d}.json").read_text())
+        return load_experience(self.episode_dir(i)), info
+
+    def agent_before_fit(self, k: int, agent: FittedQ) -> str:
+        """Save (once) the agent that fit ``k`` and its side fits start from."""
+        path = self.path / f"agent_before_fit_{k}.pt"
+        if not path.exists():
+            agent.save(path)
+        return str(path)
+
+    def fit_job(self, name: str, k: int, hp: RCNFQHyperparameters, max_steps=None) -> FitJob:
+        """The job of a fit after episode ``k`` on Section 8.3.1's batch (or all of D)."""
+        first = k if self.config.replay == "episode" else 0
+        return FitJob(
+            name=name,
+            start_agent=str(self.path / f"agent_before_fit_{k}.pt"),
+            episode_dirs=tuple(str(self.episode_dir(i)) for i in range(first, k + 1)),
+            hyperparameters=hp,
+            seed=fit_seed(self.config.seed, name),
+            folder=str(self.path / "fits" / name),
+            torch_threads=self.config.torch_threads,
+            max_steps=max_steps,
+        )
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
+
+
+# ---------------------------------------------------------------------------
+# Algorithm 3
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class OnlineRun:
+    """What the online loop produced: D, the agent, and the per-episode records.
+
+    ``experience.episodes[i]`` carries a, r, ε and q_predicted of episode i;
+    ``histories[k]`` is the loop's fit after episode k; ``side_histories[name]``
+    each :class:`SideFit`'s; ``episode_info[i]`` holds the reward parts, bumper
+    steps and wall time of episode i.
+    """
+
+    config: OnlineConfig
+    experience: ExperienceSet
+    agent: FittedQ
+    histories: list[FitHistory]
+    side_histories: dict[str, FitHistory]
+    episode_info: list[dict[str, Any]]
+    wall_time: float = 0.0
+
+    def rewards_per_episode(self) -> list[np.ndarray]:
+        return [e.rewards for e in self.experience.episodes]
+
+    def actions_per_episode(self) -> list[np.ndarray]:
+        return [e.actions for e in self.experience.episodes]
+
+    def q_predicted_per_episode(self) -> list[np.ndarray]:
+        return [e.q_predicted for e in self.experience.episodes]
+
+
+def rc_nfq(
     config: OnlineConfig,
-    checkpoint_dir: str | Path | None = None,
-    *,
+    folder: RunFolder,
+    fits: FitRunner,
+    side_fits: tuple[SideFit, ...] = (),
     progress: bool = True,
     stop_after_stage: int | None = None,
 ) -> OnlineRun:
-    """Run the online loop of Algorithm 3 (lines 6-25) on the simulated robot.
+    """Algorithm 3 (RC-NFQ), lines 2-26, with each step's result kept in ``folder``.
 
-    Args:
-        config: episodes, ε schedule, fit presets, transport, seed (:class:`OnlineConfig`).
-        checkpoint_dir: if given, each finished episode and fit is checkpointed
-            there and a run with the same config resumes from it exactly; a
-            directory made with another config is refused.
-        progress: tqdm bars for the steps and the fits.
-        stop_after_stage: stop after this many stages (episode, fit, episode, ...)
-            in total, as if the run crashed there (for tests and step-by-step use).
+    An episode or fit already in the folder is read back instead of run again;
+    ``stop_after_stage`` stops after that many new episodes and loop fits, as if the
+    run crashed there.
     """
-    stages = _stages(config)
-    ckpt = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    done: list[dict[str, Any]] = []
-    agent_file: str | None = None
-    if ckpt is not None:
-        ckpt.mkdir(parents=True, exist_ok=True)
-        progress_path = ckpt / PROGRESS
-        if progress_path.exists():
-            state = json.loads(progress_path.read_text())
-            if state["config"] != config.to_dict():
-                raise ValueError(
-                    f"{ckpt} holds a run with another config:\n  {state['config']}\n"
-                    f"  not {config.to_dict()}\ndelete it or choose another checkpoint_dir"
-                )
-            done, agent_file = state["done"], state["agent"]
+    start = time.perf_counter()
+    agent = FittedQ(config.fit_hyperparameters(0))  # lines 2-4: Q, Q̂ = Q
+    experience = ExperienceSet()  # line 5: the replay buffer D
+    histories, side, side_histories, episode_info = [], {}, {}, []
+    new_stages = 0
 
-    agent = FittedQ(config.fit_hyperparameters(0))
-    if agent_file is not None:
-        agent = FittedQ.load(ckpt / agent_file, config.device)
-    experience = ExperienceSet()
-    episode_info: list[dict[str, Any]] = []
-    for entry in done:
-        if entry["stage"] == "episode":
-            loaded = load_experience(ckpt / entry["dir"])
-            experience.append(loaded)
-            episode_info.append(entry["info"])
+    def stopping() -> bool:
+        return stop_after_stage is not None and new_stages >= stop_after_stage
 
-    wall = sum(entry.get("seconds", 0.0) for entry in done)
     transport = None
     try:
-        for number, (kind, k) in enumerate(stages):
-            if number < len(done):
+        for i in range(config.episodes):  # line 6
+            if not folder.has_episode(i):
+                if stopping():
+                    break
+                transport = transport or make_transport(config)
+                episode, info = run_episode(agent, transport, config, i, progress)  # lines 7-13
+                folder.save_episode(i, episode, info)
+                new_stages += 1
+            episode, info = folder.episode(i)
+            experience.append(episode)  # line 14: append D~ to D
+            episode_info.append(info)
+            if i >= config.n_fits():
                 continue
-            if stop_after_stage is not None and number >= stop_after_stage:
-                break
-            start = time.perf_counter()
-            if kind == "episode":
-                if transport is None:
-                    transport = make_transport(config)
-                episode, info = run_episode(agent, transport, config, k, progress)
-                experience.append(episode)
-                episode_info.append(info)
-                entry = {"stage": kind, "index": k, "info": info}
-                if ckpt is not None:
-                    entry["dir"] = f"episode_{k:03d}"
-                    write_experience(
-                        ExperienceSet([episode]),
-                        ckpt / entry["dir"],
-                        generator=f"rcnfq_online episode {k + 1}",
-                        seed=config.seed,
-                        overwrite=True,
-                    )
-                    agent_name = f"agent_after_episode_{k}.pt"
-            else:
-                torch.manual_seed(episode_seed(config.seed, 1000 + k))
-                threads = torch.get_num_threads()
-                torch.set_num_threads(config.torch_threads or threads)
-                try:
-                    agent.fit(
-                        experience,
-                        hyperparameters=config.fit_hyperparameters(k),
-                        checkpoint_dir=ckpt / f"fit_{k}" if ckpt is not None else None,
-                        progress=progress,
-                    )
-                finally:
-                    torch.set_num_threads(threads)
-                entry = {"stage": kind, "index": k}
-                agent_name = f"agent_after_fit_{k}.pt"
-            entry["seconds"] = time.perf_counter() - start
-            wall += entry["seconds"]
-            done.append(entry)
-            if ckpt is not None:
-                agent.save(ckpt / agent_name)
-                _write_json(
-                    ckpt / PROGRESS, {"config": config.to_dict(), "done": done, "agent": agent_name}
+            folder.agent_before_fit(i, agent)
+            job = folder.fit_job(f"fit_{i}", i, config.fit_hyperparameters(i))
+            if not job.done():
+                if stopping():
+                    break
+                new_stages += 1
+            loop_fit = fits.submit(job)  # lines 15-24, on Section 8.3.1's batch
+            for s in (s for s in side_fits if s.after_episode == i):
+                side[s.name] = fits.submit(
+                    folder.fit_job(s.name, i, s.hyperparameters, s.max_steps)
                 )
-                if kind == "fit":
-                    shutil.rmtree(ckpt / f"fit_{k}", ignore_errors=True)
+            histories.append(fits.result(loop_fit))
+            agent = FittedQ.load(job.agent_path, config.device)  # Q_{i+1}: the best parameters
+        side_histories = {name: fits.result(future) for name, future in side.items()}
     finally:
         if transport is not None:
             transport.close()
@@ -511,57 +706,80 @@ def run_online(
         config=config,
         experience=experience,
         agent=agent,
-        histories=list(agent.histories),
+        histories=histories,
+        side_histories=side_histories,
         episode_info=episode_info,
-        wall_time=wall,
-        checkpoint_dir=ckpt,
+        wall_time=time.perf_counter() - start,
     )
 
 
-def refit_offline(
-    experience: ExperienceSet, config: OnlineConfig, progress: bool = True
-) -> tuple[list[FittedQ], list[FitHistory]]:
-    """Algorithm 3's fits (lines 15-24) replayed on recorded episodes, e.g. the thesis's
-    released data: fit k runs on episodes 0..k with ``config.fit_hyperparameters(k)``,
-    starting from the result of fit k - 1. Returns the agent *before* each fit (copies,
-    to fit the same data with other settings) and each fit's history."""
-    import copy
+def run_online(
+    config: OnlineConfig,
+    checkpoint_dir: str | Path | None = None,
+    *,
+    side_fits: tuple[SideFit, ...] = (),
+    recorded: ExperienceSet | None = None,
+    workers: int = 1,
+    progress: bool = True,
+    stop_after_stage: int | None = None,
+) -> OnlineRun:
+    """Run Algorithm 3 (:func:`rc_nfq`) on the simulated robot, or replay its fits on
+    ``recorded`` episodes (e.g. the thesis's released data: episode i of the data is
+    taken as episode i of the run, and no robot runs).
 
-    agent = FittedQ(config.fit_hyperparameters(0))
-    before, histories = [], []
-    n_fits = min(config.n_fits(), experience.n_episodes)
-    for k in range(n_fits):
-        before.append(copy.deepcopy(agent))
-        torch.manual_seed(episode_seed(config.seed, 1000 + k))
-        histories.append(
-            agent.fit(
-                first_episodes(experience, k + 1),
-                hyperparameters=config.fit_hyperparameters(k),
-                progress=progress,
-            )
+    Args:
+        config: episodes, ε schedule, fit presets, replay protocol, transport, seed.
+        checkpoint_dir: the run folder (:class:`RunFolder`); a run with the same
+            config resumes from it exactly, one with another config is refused.
+            None: a temporary folder, removed at the end.
+        side_fits: extra fits beside the loop (:class:`SideFit`).
+        workers: fits run side by side in this many processes (results do not
+            depend on it).
+        progress: tqdm bars for the steps and the fits.
+        stop_after_stage: stop after this many new episodes and loop fits in
+            total, as if the run crashed there (for tests and step-by-step use).
+    """
+    with contextlib.ExitStack() as stack:
+        if checkpoint_dir is None:
+            checkpoint_dir = stack.enter_context(tempfile.TemporaryDirectory())
+        folder = RunFolder(Path(checkpoint_dir), config)
+        if recorded is not None:
+            config = replace(config, episodes=min(config.episodes, recorded.n_episodes))
+            for i in range(config.episodes):
+                if not folder.has_episode(i):
+                    episode = recorded.episodes[i]
+                    folder.save_episode(i, episode, summarize_episode(episode, i, 0.0))
+        fits = stack.enter_context(FitRunner(workers, progress))
+        return rc_nfq(config, folder, fits, side_fits, progress, stop_after_stage)
+
+
+def summarize_episode(episode: Episode, index: int, seconds: float) -> dict[str, Any]:
+    """The per-episode record of a recorded episode (no reward parts are known)."""
+    epsilon = float(episode.epsilon[0]) if episode.epsilon is not None else float("nan")
+    return {
+        "episode": index + 1,
+        "epsilon": epsilon,
+        "steps": episode.n_steps,
+        "average_reward": float(np.mean(episode.rewards)),
+        "total_reward": float(np.sum(episode.rewards, dtype=np.float64)),
+        "seconds": seconds,
+    }
+
+
+def first_steps(experience: ExperienceSet, max_steps: int) -> ExperienceSet:
+    """Each episode of ``experience`` cut to its first ``max_steps`` steps (a small
+    subset for quick sweeps; the validation split stays the last 10% of the result)."""
+    episodes = [
+        Episode(
+            frames=e.frames[: max_steps + 1],
+            actions=e.actions[:max_steps],
+            rewards=e.rewards[:max_steps],
+            epsilon=None if e.epsilon is None else e.epsilon[:max_steps],
+            q_predicted=None if e.q_predicted is None else e.q_predicted[:max_steps],
+            source=e.source,
         )
-    return before, histories
-
-
-def first_episodes(
-    experience: ExperienceSet, n_episodes: int, max_steps: int | None = None
-) -> ExperienceSet:
-    """Episodes 0..n_episodes-1 of ``experience`` (the replay buffer D after that many
-    episodes), each cut to its first ``max_steps`` steps if given (a small subset for
-    quick sweeps; the validation split stays the last 10% of the result)."""
-    episodes = experience.episodes[:n_episodes]
-    if max_steps is not None:
-        episodes = [
-            Episode(
-                frames=e.frames[: max_steps + 1],
-                actions=e.actions[:max_steps],
-                rewards=e.rewards[:max_steps],
-                epsilon=None if e.epsilon is None else e.epsilon[:max_steps],
-                q_predicted=None if e.q_predicted is None else e.q_predicted[:max_steps],
-                source=e.source,
-            )
-            for e in episodes
-        ]
+        for e in experience.episodes
+    ]
     return ExperienceSet(episodes, pixel_scaling=experience.pixel_scaling)
 
 
@@ -600,17 +818,23 @@ def evaluate_policy(
 
 __all__ = [
     "THESIS_FIT_PRESETS",
+    "FitJob",
+    "FitRunner",
     "InProcessTransport",
     "OnlineConfig",
     "OnlineRun",
+    "RunFolder",
+    "SideFit",
     "Transport",
     "ZmqTransport",
     "episode_seed",
     "evaluate_policy",
-    "first_episodes",
+    "first_steps",
+    "fit_seed",
     "make_transport",
-    "refit_offline",
+    "rc_nfq",
     "run_episode",
+    "run_fit_job",
     "run_online",
     "scaled",
 ]

@@ -91,7 +91,9 @@ def architecture(model: nn.Module, activation_label: str | None = None) -> pd.Da
     counters: dict[str, int] = defaultdict(int)
     rows = []
     for module, shape_in, shape_out in _trace(traced, example):
-        label = labels.get(type(module), type(module).__name__)
+        label = next(
+            (labels[cls] for cls in type(module).__mro__ if cls in labels), type(module).__name__
+        )
         counters[label] += 1
         width = filters = stride = NOT_APPLICABLE
         if isinstance(module, nn.Conv2d):
@@ -158,28 +160,45 @@ def to_markdown(frame: pd.DataFrame, float_format: str = "{:.4g}") -> str:
 
 
 def table_4_2(
-    hyperparameters: object | None = None, include_kit_settings: bool = False
+    hyperparameters: object | None = None,
+    online_config: object | None = None,
+    include_kit_settings: bool = False,
 ) -> pd.DataFrame:
     """Table 4.2: the RC-NFQ hyperparameters with the values in use.
 
-    Built from :class:`thesis_lib.rcnfq.RCNFQHyperparameters` (default: its
-    defaults, which are batch 1's). ``include_kit_settings`` adds the knobs the
-    thesis varies in Chapter 8 but does not list (full batch, validation split,
-    ε schedule, wiring, RMSprop constants) below the eight thesis rows.
+    The fitting rows come from :class:`thesis_lib.rcnfq.RCNFQHyperparameters`
+    (default: its defaults, which are batch 1's), α_len and α_eps from
+    :class:`thesis_lib.rcnfq_online.OnlineConfig` (default: the thesis's 5000 and
+    4). ``include_kit_settings`` adds the knobs the thesis varies in Chapter 8 but
+    does not list (full batch, validation split, sampling, wiring, RMSprop
+    constants, the ε schedule, the replay protocol) below the eight thesis rows.
     """
     from dataclasses import fields
 
     from thesis_lib.rcnfq import TABLE_4_2_SYMBOLS, RCNFQHyperparameters
+    from thesis_lib.rcnfq_online import OnlineConfig
 
     hp = hyperparameters if hyperparameters is not None else RCNFQHyperparameters()
+    online = online_config if online_config is not None else OnlineConfig()
+
+    def value(name: str) -> object:
+        return getattr(hp, name) if hasattr(hp, name) else getattr(online, name)
+
     rows = [
-        [symbol, description, getattr(hp, name), name]
+        [symbol, description, value(name), name]
         for name, (symbol, description) in TABLE_4_2_SYMBOLS.items()
     ]
     if include_kit_settings:
-        for f in fields(hp):
-            if f.name not in TABLE_4_2_SYMBOLS and f.name not in ("device", "chunk_size"):
-                rows.append(["-", "kit setting (not in Table 4.2)", getattr(hp, f.name), f.name])
+        skip = set(TABLE_4_2_SYMBOLS) | {"device", "chunk_size", "seed"}
+        for source, names in (
+            (hp, [f.name for f in fields(hp)]),
+            (online, ["epsilon_schedule", "replay"]),
+        ):
+            for name in names:
+                if name not in skip:
+                    rows.append(
+                        ["-", "kit setting (not in Table 4.2)", getattr(source, name), name]
+                    )
     frame = pd.DataFrame(rows, columns=["Hyperparameter", "Description", "Value", "Field"])
     frame["Value"] = frame["Value"].astype(str)
     return frame

@@ -1,0 +1,296 @@
+"""Chapter 8's experiment: its budgets, its runs, and the rules its verdicts use.
+
+* :data:`BUDGETS` -- the quick and thesis budgets of notebook 03 and of
+  ``python -m thesis_lib.chapter8 make-experience`` (one place for both).
+* :func:`experiment_config` -- the online loop of Algorithm 3 for a budget
+  (:class:`thesis_lib.rcnfq_online.OnlineConfig`).
+* :func:`side_fits` -- the comparison fits of Section 8.3.2 and 8.4 that run
+  beside the loop: the Figure 8.2 / Table 8.3 sweep, the other batch mode of
+  Figures 8.3 and 8.4, and Figure 8.7 without dropout beside the same fit with
+  dropout.
+* :func:`beats_random` and :func:`overfitting_pattern` -- what "reproduced"
+  means for Table 8.4 / Figure 8.5 and for Figure 8.7.
+* :func:`make_experience` -- the kit's stand-in for the thesis's released
+  experience tuples (the 2016 ``experience_tuples.zip`` is no longer
+  available): the loop's four episodes, written in the kit format
+  (``data/experience_format.md``). The same seed and budget give the same files.
+
+    python -m thesis_lib.chapter8 make-experience --budget quick --seed 0 --out data/experience_tuples
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from thesis_lib.data.experience import write_experience
+from thesis_lib.rcnfq import FitHistory, preset
+from thesis_lib.rcnfq_online import OnlineConfig, OnlineRun, SideFit, run_online
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = REPO_ROOT / "data" / "experience_tuples"
+
+BUDGETS: dict[str, dict[str, Any]] = {
+    "quick": {
+        "episode_length": 250,
+        "iteration_scale": 0.02,
+        "sweep_iterations": 12,
+        "sweep_every": 4,
+        "subset_steps": 150,
+        "no_dropout_iterations": 150,
+        "no_dropout_every": 50,
+        "random_episodes": 2,
+    },
+    "thesis": {
+        "episode_length": 5000,
+        "iteration_scale": 1.0,
+        "sweep_iterations": 1000,
+        "sweep_every": 200,
+        "subset_steps": None,
+        "no_dropout_iterations": 1000,
+        "no_dropout_every": 200,
+        "random_episodes": 3,
+    },
+}
+"""Per budget: steps per episode; the iteration scale of the loop's fits (1 = the
+thesis's 1000, 1650 and 1650); the Figure 8.2 sweep's and Figure 8.7's iterations
+and target period (the thesis gives neither length; 1000 and 200 are batch 1's,
+this kit's choice); ``subset_steps``, the steps of episode 2 these side fits use
+(None: all); and how many ε = 1 episodes measure the random policy for Table 8.4."""
+
+SWEEP_LEARNING_RATES = (1e-3, 2.5e-4, 1e-4, 2.5e-5)
+"""Table 8.3's learning rates."""
+
+
+def budget_settings(budget: str, iteration_scale: float | None = None) -> dict[str, Any]:
+    """:data:`BUDGETS` ``[budget]``; ``iteration_scale`` scales the thesis's iterations."""
+    if budget not in BUDGETS:
+        raise ValueError(f"unknown budget {budget!r}; use one of {sorted(BUDGETS)}")
+    settings = dict(BUDGETS[budget])
+    if iteration_scale is not None:
+        thesis = BUDGETS["thesis"]
+        settings["iteration_scale"] = iteration_scale
+        for key in ("sweep_iterations", "no_dropout_iterations"):
+            settings[key] = max(2, round(thesis[key] * iteration_scale))
+        for key in ("sweep_every", "no_dropout_every"):
+            settings[key] = max(1, round(thesis[key] * iteration_scale))
+    return settings
+
+
+def experiment_config(
+    budget: str = "quick", seed: int = 0, iteration_scale: float | None = None, **overrides: Any
+) -> OnlineConfig:
+    """The :class:`OnlineConfig` of Chapter 8 at ``budget`` (any field overridable)."""
+    settings = budget_settings(budget, iteration_scale)
+    fields = {
+        "episode_length": settings["episode_length"],
+        "iteration_scale": settings["iteration_scale"],
+        **overrides,
+    }
+    return replace(OnlineConfig(seed=seed), **fields)
+
+
+def sweep_name(learning_rate: float, full_batch: bool) -> str:
+    return f"sweep_lr{learning_rate:g}_{'full' if full_batch else 'mini'}"
+
+
+def side_fits(config: OnlineConfig, settings: dict[str, Any]) -> dict[str, SideFit]:
+    """The comparison fits of Chapter 8, by name, beside the loop of ``config``.
+
+    * ``sweep_lr<η>_<full|mini>`` -- Figure 8.2 / Table 8.3: from the agent after
+      batch 1, on batch 2, Q̂ every ``sweep_every``, η in :data:`SWEEP_LEARNING_RATES`.
+    * ``other_batch_mode_2`` / ``_3`` -- the batch mode the thesis did not keep, after
+      episodes 2 (mini batch, Figure 8.3) and 3 (full batch, Figure 8.4).
+    * ``no_dropout`` -- Figure 8.7 (mini batch, η = 2.5e-4, no dropout) and
+      ``with_dropout``, the same fit with dropout, drawn beside it. When the sweep's
+      (2.5e-4, mini) fit has the same settings, it is that fit and not run twice.
+    """
+    common = {"seed": config.seed, "device": config.device, **config.fit_overrides}
+    subset = settings["subset_steps"]
+    fits: dict[str, SideFit] = {}
+    for lr in SWEEP_LEARNING_RATES:
+        for full in (True, False):
+            hp = preset(
+                "comparison",
+                learning_rate=lr,
+                full_batch=full,
+                iterations=settings["sweep_iterations"],
+                target_update_every=settings["sweep_every"],
+                **common,
+            )
+            fits[sweep_name(lr, full)] = SideFit(sweep_name(lr, full), 1, hp, subset)
+    for k in (1, 2):
+        kept = config.fit_hyperparameters(k)
+        name = f"other_batch_mode_{k + 1}"
+        fits[name] = SideFit(name, k, replace(kept, full_batch=not kept.full_batch))
+    no_dropout = preset(
+        "no_dropout",
+        iterations=settings["no_dropout_iterations"],
+        target_update_every=settings["no_dropout_every"],
+        **common,
+    )
+    fits["no_dropout"] = SideFit("no_dropout", 1, no_dropout, subset)
+    twin = replace(no_dropout, dropout=preset("comparison").dropout)
+    same_as_sweep = fits[sweep_name(no_dropout.learning_rate, False)]
+    if same_as_sweep.hyperparameters != twin:
+        fits["with_dropout"] = SideFit("with_dropout", 1, twin, subset)
+    return fits
+
+
+def with_dropout_name(fits: dict[str, SideFit]) -> str:
+    """The side fit drawn beside Figure 8.7: ``with_dropout`` or the sweep's twin."""
+    return "with_dropout" if "with_dropout" in fits else sweep_name(2.5e-4, False)
+
+
+def side_fit_iterations(fits: dict[str, SideFit]) -> int:
+    return sum(f.hyperparameters.iterations for f in fits.values())
+
+
+# ---------------------------------------------------------------------------
+# Verdict rules
+# ---------------------------------------------------------------------------
+
+
+def beats_random(last_average: float, random_averages: list[float]) -> bool:
+    """Table 8.4 / Figure 8.5: the last episode's average reward per step beats every
+    measured ε = 1 episode of the same length on the same world. Beating episode 1 is
+    not enough: episode 1 is itself random."""
+    if not random_averages:
+        raise ValueError("beats_random needs at least one random-policy episode")
+    return bool(last_average > max(random_averages))
+
+
+def overfitting_pattern(history: FitHistory, early: float = 0.2) -> tuple[bool, str]:
+    """Figure 8.7's pattern: the training loss falls towards 0 (its last value at most
+    10 % of its first) while the validation loss rises from early on (its lowest value
+    within the first ``early`` of the iterations, its last value 10 % above it).
+    Returns the decision and the numbers it rests on."""
+    train = np.asarray(history.train_loss, dtype=float)
+    val = np.asarray(history.validation_loss, dtype=float)
+    if len(train) < 2:
+        return False, "fewer than 2 iterations"
+    falls = train[-1] <= 0.1 * train[0]
+    best = int(np.argmin(val))
+    rises = best < early * len(val) and val[-1] >= 1.1 * val[best]
+    text = (
+        f"training loss {train[0]:.3f} -> {train[-1]:.3f} ({train[-1] / train[0]:.0%} of its "
+        f"start); validation loss lowest {val[best]:.3f} at iteration {best} of {len(val)}, "
+        f"last {val[-1]:.3f}"
+    )
+    return bool(falls and rises), text
+
+
+# ---------------------------------------------------------------------------
+# The stand-in dataset
+# ---------------------------------------------------------------------------
+
+
+def make_experience(
+    out: Path = DEFAULT_OUT,
+    budget: str = "quick",
+    seed: int = 0,
+    *,
+    iteration_scale: float | None = None,
+    transport: str = "inprocess",
+    torch_threads: int = 1,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> OnlineRun:
+    """Run the loop of Chapter 8 at ``budget`` and write its four episodes to ``out``.
+
+    The run checkpoints into ``<out>.checkpoint`` and resumes from it when called
+    again with the same settings; the checkpoint is removed when the data is written.
+    """
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
+    config = experiment_config(
+        budget, seed, iteration_scale, transport=transport, torch_threads=torch_threads
+    )
+    checkpoint = out.with_name(out.name + ".checkpoint")
+    run = run_online(config, checkpoint, progress=progress)
+    command = f"python -m thesis_lib.chapter8 make-experience --budget {budget} --seed {seed}"
+    if iteration_scale is not None:
+        command += f" --iteration-scale {iteration_scale}"
+    write_experience(
+        run.experience,
+        out,
+        generator=(
+            "thesis_lib.rcnfq_online on the simulated robot (RobotTrack-v0): Chapter 8's "
+            f"protocol, budget {budget!r}"
+        ),
+        seed=seed,
+        overwrite=True,
+        extra_manifest={
+            "budget": budget,
+            "online_config": config.to_dict(),
+            "episode_summaries": run.episode_info,
+            "fits": [
+                {
+                    "after_episode": k + 1,
+                    "iterations": h.iterations_done,
+                    "training_tuples": h.n_train,
+                    "best_iteration": h.best_iteration,
+                    "best_validation_loss": h.best_validation_loss,
+                    "learning_rate": h.hyperparameters["learning_rate"],
+                    "full_batch": h.hyperparameters["full_batch"],
+                    "target_update_every": h.hyperparameters["target_update_every"],
+                }
+                for k, h in enumerate(run.histories)
+            ],
+            "command": command,
+        },
+    )
+    shutil.rmtree(checkpoint, ignore_errors=True)
+    return run
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m thesis_lib.chapter8",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    make = sub.add_parser("make-experience", help="generate the stand-in experience tuples")
+    make.add_argument("--budget", choices=sorted(BUDGETS), default="quick")
+    make.add_argument("--seed", type=int, default=0)
+    make.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"default {DEFAULT_OUT}")
+    make.add_argument("--iteration-scale", type=float, default=None)
+    make.add_argument("--transport", choices=("inprocess", "zmq"), default="inprocess")
+    make.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads for the fits (default 1; results depend on it)",
+    )
+    make.add_argument("--overwrite", action="store_true")
+    make.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    run = make_experience(
+        args.out,
+        args.budget,
+        args.seed,
+        iteration_scale=args.iteration_scale,
+        transport=args.transport,
+        torch_threads=args.threads,
+        overwrite=args.overwrite,
+        progress=not args.no_progress,
+    )
+    for info in run.episode_info:
+        print(
+            f"episode {info['episode']}: ε = {info['epsilon']:g}, {info['steps']} steps, "
+            f"average reward {info['average_reward']:+.3f}, total {info['total_reward']:+.1f}"
+        )
+    print(f"wrote {args.out} ({len(run.experience)} tuples) in {run.wall_time:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
