@@ -1,36 +1,42 @@
-"""Benchmark: the cost of one RC-NFQ iteration (Algorithm 3) at the thesis's batch size.
+"""Benchmark: one RC-NFQ iteration (Algorithm 3) against this CPU's limit, and notebook 03's time.
 
-Measured side by side in one run, on random 64x64 frames (the cost does not
-depend on the pixel values):
+Everything is measured side by side in one run, on random 64x64 frames (the cost
+does not depend on the pixel values), with N = 4500 training tuples (90 % of one
+5000-step episode, Section 8.3.1) and 500 validation tuples:
 
-1. the pattern set y = r + γ max_a' Q̂(s', a') over N tuples, with the conv trunk
-   computed once per state (``QNetwork.q_all``, the kit) and once per action
-   (``QNetwork.q_all_recomputed``, as the 2016 code did);
-2. one full-batch iteration: forward + backward on all N tuples (in chunks,
-   accumulated into one RMSprop step), with dropout on;
-3. one iteration including its targets: Algorithm 3 read literally with the
-   2016 per-action trunk (targets recomputed every iteration; whether the 2016
-   code cached them is not recorded) against the kit (targets from q_all,
-   computed once per target period of α_freq iterations and cached).
+1. the machine's floor: fp32 and bf16 GEMM rates (2048 x 2048) at the fit's thread
+   count, and the floating-point work of one full-batch iteration counted from the
+   network's shapes, so ``floor = FLOP / fp32 GEMM rate``;
+2. one full-batch iteration of :meth:`thesis_lib.rcnfq.FittedQ.fit` (forward and
+   backward on all training tuples, one RMSprop step, the validation loss), with
+   the kit's :class:`~thesis_lib.dropout.FastDropout`, and the same with
+   ``torch.nn.Dropout`` (the baseline), with dropout off, and in bf16 autocast;
+3. a mini-batch iteration (one epoch of α_samples = 128);
+4. the pattern set, trunk once per state (the kit) and once per action (2016);
+5. bf16 against fp32 on the best validation losses of a short fit;
+6. the estimated wall time of notebook 03 at ``budget="thesis"`` under the
+   Section 8.3.1 protocol, for 1 and 2 workers (fits on 1 thread each), from the
+   measured 1-thread iteration times and the notebook's schedule of fits.
 
-From (2) it estimates the wall time of the thesis's fitting budget (about 15,000
-iterations over Chapter 8) on this machine.
-
-    PYTHONPATH=. python benchmarks/rcnfq.py [--samples 4500] [--repeats 3]
+    PYTHONPATH=. python benchmarks/rcnfq.py [--threads 2] [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import heapq
 import statistics
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
+from torch import nn
 
+from thesis_lib.chapter8 import budget_settings, experiment_config, side_fits
+from thesis_lib.data.experience import Episode, ExperienceSet
 from thesis_lib.networks import QNetwork, preprocess_frames
-from thesis_lib.rcnfq import RCNFQHyperparameters, make_optimizer, pattern_set
-from thesis_lib.seeding import seed_everything
+from thesis_lib.rcnfq import FitBatch, FittedQ, RCNFQHyperparameters, _FitState, pattern_set
 
 
 def timed(fn, repeats: int) -> float:
@@ -43,114 +49,191 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def gemm_rate(dtype: torch.dtype, size: int = 2048, repeats: int = 5) -> float:
+    a = torch.randn(size, size).to(dtype)
+    b = torch.randn(size, size).to(dtype)
+    return 2 * size**3 / timed(lambda: a @ b, repeats)
+
+
+def iteration_flop(n_train: int, n_validation: int) -> float:
+    """Multiply-adds x 2 of one full-batch iteration, from the Q-network's layer shapes.
+
+    Forward: every layer. Backward: the weight gradient of every layer and the input
+    gradient of every layer but the first (the frames need none).
+    """
+    net = QNetwork()
+    conv1, conv2 = net.trunk[0], net.trunk[3]
+    macs_conv1 = 16 * 15 * 15 * conv1.weight[0].numel()
+    macs_conv2 = 32 * 6 * 6 * conv2.weight[0].numel()
+    macs_dense = net.dense1.weight.numel() + net.dense2.weight.numel()
+    forward = macs_conv1 + macs_conv2 + macs_dense
+    backward = macs_conv1 + 2 * (macs_conv2 + macs_dense)
+    return 2.0 * (n_train * (forward + backward) + n_validation * forward)
+
+
+def random_batch(n: int, seed: int = 0) -> ExperienceSet:
+    rng = np.random.default_rng(seed)
+    episode = Episode(
+        rng.integers(0, 256, (n + 1, 64, 64), dtype=np.uint8),
+        rng.integers(0, 4, n),
+        rng.normal(size=n).astype(np.float32),
+    )
+    return ExperienceSet([episode])
+
+
+def one_iteration(hp: RCNFQHyperparameters, data: ExperienceSet, dropout_class=None):
+    """A closure running one training + validation iteration of ``FittedQ`` on ``data``."""
+    agent = FittedQ(hp)
+    if dropout_class is not None:
+        for model in (agent.q, agent.q_target):
+            for module in model.modules():
+                if isinstance(module, nn.Dropout):
+                    module.__class__ = dropout_class
+    batch = FitBatch.prepare(data.transitions(), hp.validation_fraction, 4, agent.device)
+    targets = pattern_set(agent.q_target, batch.frames, batch.rewards, batch.next_index, hp.gamma)
+    from thesis_lib.rcnfq import FitHistory, make_optimizer
+
+    fit = _FitState(make_optimizer(agent.q, hp), torch.Generator().manual_seed(0), FitHistory(), {})
+
+    def run() -> None:
+        agent._train_iteration(batch, targets, fit)
+        agent._validation_loss(batch, targets)
+
+    return run
+
+
+def notebook_schedule(full_s: float, mini_s: float, workers: int) -> float:
+    """Fitting time of notebook 03 at budget='thesis' on ``workers`` processes.
+
+    Fits become ready as the loop reaches them (fit k and its side fits after episode
+    k); each worker takes the next ready fit in submission order, as the pool does.
+    """
+    config = experiment_config("thesis")
+    fits = side_fits(config, budget_settings("thesis"))
+    cost = {}
+    for k in range(config.n_fits()):
+        hp = config.fit_hyperparameters(k)
+        cost[f"fit_{k}"] = (k, hp.iterations * (full_s if hp.full_batch else mini_s))
+    for name, fit in fits.items():
+        hp = fit.hyperparameters
+        cost[name] = (fit.after_episode, hp.iterations * (full_s if hp.full_batch else mini_s))
+    free = [0.0] * workers
+    heapq.heapify(free)
+    loop_done = 0.0
+    finish = 0.0
+    for k in range(config.n_fits()):
+        released = loop_done
+        for name, (after, seconds) in cost.items():
+            if after != k:
+                continue
+            start = max(heapq.heappop(free), released)
+            heapq.heappush(free, start + seconds)
+            finish = max(finish, start + seconds)
+            if name == f"fit_{k}":
+                loop_done = start + seconds
+    return finish
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
-    parser.add_argument("--samples", type=int, default=4500, help="tuples (90%% of 5000 = 4500)")
+    parser.add_argument("--threads", type=int, default=2, help="threads of the floor comparison")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--chunk", type=int, default=512)
-    parser.add_argument("--budget-iterations", type=int, default=15000)
     parser.add_argument(
-        "--threads",
-        default="1,2",
-        help="torch CPU thread counts to compare for the full-batch iteration (comma-separated)",
+        "--episode-seconds",
+        type=float,
+        default=25.0,
+        help="seconds per 5000-step episode (benchmarks/robot.py), for the estimate",
     )
     args = parser.parse_args()
 
-    device = seed_everything(0)
-    rng = np.random.default_rng(0)
-    n = args.samples
-    frames = torch.as_tensor(rng.integers(0, 256, (n + 1, 64, 64), dtype=np.uint8), device=device)
-    rewards = torch.as_tensor(rng.normal(size=n).astype(np.float32), device=device)
-    actions = torch.as_tensor(rng.integers(0, 4, n), device=device)
-    next_index = torch.arange(1, n + 1, device=device)
-    state_index = torch.arange(n, device=device)
+    torch.manual_seed(0)
+    data = random_batch(5000)
+    hp = RCNFQHyperparameters(device="cpu")
+    flop = iteration_flop(4500, 500)
 
-    q = QNetwork(dropout=0.25).to(device)
-    target = QNetwork(dropout=0.25).to(device).eval()
-    target.load_state_dict(q.state_dict())
-    hp = RCNFQHyperparameters(chunk_size=args.chunk)
-    optimizer = make_optimizer(q, hp)
+    torch.set_num_threads(args.threads)
+    fp32, bf16 = gemm_rate(torch.float32), gemm_rate(torch.bfloat16)
+    floor = flop / fp32
+    t_fast = timed(one_iteration(hp, data), args.repeats)
+    t_torch = timed(one_iteration(hp, data, nn.Dropout), args.repeats)
+    t_off = timed(one_iteration(replace(hp, dropout=0.0), data), args.repeats)
+    t_bf16 = timed(one_iteration(replace(hp, precision="bf16"), data), args.repeats)
+    t_mini = timed(one_iteration(replace(hp, full_batch=False), data), args.repeats)
 
-    def targets_shared() -> torch.Tensor:
-        return pattern_set(target, frames, rewards, next_index, 0.99, args.chunk)
+    frames = torch.as_tensor(data.transitions().frames)
+    rewards = torch.as_tensor(data.transitions().rewards)
+    nxt = torch.as_tensor(data.transitions().next_index)
+    target = QNetwork().eval()
 
     @torch.no_grad()
-    def targets_recomputed() -> torch.Tensor:
-        out = []
-        for i in range(0, n, args.chunk):
-            rows = next_index[i : i + args.chunk]
-            x = preprocess_frames(frames[rows])
-            out.append(target.q_all_recomputed(x).max(dim=1).values)
+    def targets_per_action() -> torch.Tensor:
+        out = [
+            target.q_all_recomputed(preprocess_frames(frames[nxt[i : i + 512]])).max(1).values
+            for i in range(0, len(nxt), 512)
+        ]
         return rewards + 0.99 * torch.cat(out)
 
-    y = targets_shared()
-    torch.testing.assert_close(y, targets_recomputed(), rtol=1e-5, atol=1e-5)
-
-    def full_batch_step() -> None:
-        q.train()
-        optimizer.zero_grad(set_to_none=True)
-        for i in range(0, n, args.chunk):
-            rows = state_index[i : i + args.chunk]
-            x = preprocess_frames(frames[rows])
-            loss = (q(x, actions[rows]) - y[rows]).pow(2).sum() / n
-            loss.backward()
-        optimizer.step()
-
-    t_shared = timed(targets_shared, args.repeats)
-    t_recomputed = timed(targets_recomputed, args.repeats)
-    t_step = timed(full_batch_step, args.repeats)
+    t_shared = timed(lambda: pattern_set(target, frames, rewards, nxt, 0.99), args.repeats)
+    t_recomputed = timed(targets_per_action, args.repeats)
 
     print(
-        f"device {device}, torch threads {torch.get_num_threads()}, N = {n} tuples, "
+        f"torch {torch.__version__}, {args.threads} threads, N = 4500 + 500 tuples, "
         f"median of {args.repeats}"
     )
-    print(f"pattern set, trunk once per state (q_all):      {t_shared:8.3f} s")
-    print(f"pattern set, trunk once per action (2016 way):  {t_recomputed:8.3f} s")
-    print(f"  ratio recomputed / shared:                    {t_recomputed / t_shared:8.2f} x")
-    print(f"full-batch iteration (forward + backward + step): {t_step:6.3f} s")
-    epoch_2016 = t_step + t_recomputed
-    epoch_kit_uncached = t_step + t_shared
-    for freq in (200, 400):
-        epoch_kit = t_step + t_shared / freq
-        print(
-            f"one epoch incl. targets, α_freq = {freq}: per-action + every iteration {epoch_2016:.3f} s, "
-            f"kit uncached {epoch_kit_uncached:.3f} s, kit cached {epoch_kit:.3f} s "
-            f"(ratio {epoch_2016 / epoch_kit:.2f} x)"
-        )
-    budget = args.budget_iterations
-    estimate = budget * (t_step + t_shared / 200)
+    print(f"fp32 GEMM {fp32 / 1e9:7.0f} GFLOP/s   bf16 GEMM {bf16 / 1e9:7.0f} GFLOP/s")
+    print(f"one full-batch iteration: {flop / 1e9:.1f} GFLOP -> fp32 floor {floor * 1e3:.0f} ms")
+    rows = [
+        ("full batch, FastDropout (the kit)", t_fast),
+        ("full batch, torch.nn.Dropout (baseline)", t_torch),
+        ("full batch, dropout off", t_off),
+        ("full batch, FastDropout, bf16 autocast", t_bf16),
+        ("mini batch (128), FastDropout", t_mini),
+    ]
+    for label, seconds in rows:
+        print(f"  {label:42s} {seconds * 1e3:7.0f} ms  {seconds / floor:5.2f} x the fp32 floor")
     print(
-        f"estimated wall time for {budget} full-batch iterations at N = {n}: "
-        f"{estimate / 3600:.1f} h on this machine ({estimate / budget:.3f} s per iteration)"
+        f"speed-up of FastDropout over nn.Dropout: {t_torch / t_fast:.2f} x; "
+        f"bf16 over fp32: {t_fast / t_bf16:.2f} x"
+    )
+    print(
+        f"pattern set: trunk once per state {t_shared * 1e3:.0f} ms, once per action (2016) "
+        f"{t_recomputed * 1e3:.0f} ms ({t_recomputed / t_shared:.1f} x)"
     )
 
-    # Thread counts side by side (on a busy 2-core machine one thread can win by far), and the
-    # whole thesis-budget notebook 03_rcnfq: the loop's 3 fits, the 8-way sweep of Figure 8.2,
-    # the alternative fits of Figures 8.3/8.4 and Figure 8.7, each on its own number of
-    # training tuples (cost taken as proportional to tuples x iterations).
-    thesis_notebook = {
-        "loop fit 1 (1000 x 4500)": 1000 * 4500,
-        "loop fits 2, 3 (1650 x 9000, 1650 x 13500)": 1650 * (9000 + 13500),
-        "Figure 8.2 sweep (8 x 1000 x 9000)": 8 * 1000 * 9000,
-        "Figures 8.3/8.4 alternatives (1650 x 9000, 1650 x 13500)": 1650 * (9000 + 13500),
-        "Figure 8.7 (1000 x 9000)": 1000 * 9000,
-    }
-    tuple_iterations = sum(thesis_notebook.values())
-    original = torch.get_num_threads()
-    per_thread = {}
-    for threads in (int(t) for t in args.threads.split(",") if t.strip()):
-        torch.set_num_threads(threads)
-        per_thread[threads] = timed(full_batch_step, args.repeats)
-    torch.set_num_threads(original)
-    fastest = min(per_thread.values())
-    for threads, seconds in per_thread.items():
-        hours = tuple_iterations * seconds / n / 3600
+    # bf16's effect on what a fit finds: best validation losses of the same short fit on
+    # a learnable problem (bright frames earn +1, dark ones -1)
+    learnable = random_batch(1000, seed=1)
+    episode = learnable.episodes[0]
+    bright = episode.rewards > 0
+    episode.frames[:-1] = np.where(bright[:, None, None], 190, 60).astype(np.uint8)
+    episode.frames[:-1] += np.random.default_rng(2).integers(0, 40, (1000, 64, 64), np.uint8)
+    short = replace(hp, iterations=60, target_update_every=20, learning_rate=2.5e-4)
+    best = {}
+    for precision in ("fp32", "bf16"):
+        agent = FittedQ(replace(short, precision=precision))
+        torch.manual_seed(0)
+        best[precision] = agent.fit(learnable, progress=False).best_validation_loss
+    print(
+        f"best validation loss of a 60-iteration fit: fp32 {best['fp32']:.4f}, "
+        f"bf16 {best['bf16']:.4f} ({best['bf16'] / best['fp32'] - 1:+.1%})"
+    )
+
+    # notebook 03 at budget='thesis': fits on 1 thread each, 1 or 2 workers
+    torch.set_num_threads(1)
+    full_1 = timed(one_iteration(hp, data), args.repeats)
+    mini_1 = timed(one_iteration(replace(hp, full_batch=False), data), args.repeats)
+    episodes = 4 * args.episode_seconds + budget_settings("thesis")["random_episodes"] * 15
+    print(
+        f"1 thread: full-batch iteration {full_1 * 1e3:.0f} ms, mini-batch {mini_1 * 1e3:.0f} ms "
+        f"({full_1 / (flop / gemm_rate(torch.float32)):.2f} x the 1-thread fp32 floor)"
+    )
+    for workers in (1, 2):
+        fitting = notebook_schedule(full_1, mini_1, workers)
         print(
-            f"threads {threads}: full-batch iteration {seconds:.3f} s "
-            f"({seconds / fastest:.2f} x the fastest); notebook 03 at budget='thesis' "
-            f"({tuple_iterations / 1e6:.0f}M tuple-iterations): about {hours:.1f} h of fitting"
+            f"notebook 03 at budget='thesis', {workers} worker(s): about "
+            f"{(fitting + episodes) / 60:.0f} min ({fitting / 60:.0f} min of fitting)"
         )
 
 

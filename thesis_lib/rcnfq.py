@@ -131,9 +131,10 @@ class RCNFQHyperparameters:
     """Where ε enters: ``"keras"`` sqrt(a + ε) (Keras 0.x) or ``"torch"`` sqrt(a) + ε."""
     precision: Literal["fp32", "bf16"] = "fp32"
     """``"bf16"`` runs the forward passes under bfloat16 autocast (opt-in; see the module doc)."""
-    chunk_size: int = 1500
+    chunk_size: int = 512
     """Tuples per forward/backward chunk of a full-batch step (memory and speed only;
-    results depend on it only through floating-point summation order)."""
+    results depend on it only through floating-point summation order). 512 keeps a
+    chunk's activations in cache: faster on this kit's CPU than 1500 or 4500."""
     seed: int = 0
     """One seed for initial weights, dropout masks and mini-batch order."""
     device: str | None = None

@@ -435,7 +435,14 @@ class FitJob:
 def run_fit_job(job: FitJob, progress: bool = False) -> FitHistory:
     """Run ``job`` (in this process or a worker); a finished job is read back, not rerun."""
     if job.done():
-        return FitHistory.from_dict(json.loads(job.history_path.read_text()))
+        history = FitHistory.from_dict(json.loads(job.history_path.read_text()))
+        if history.hyperparameters != job.hyperparameters.to_dict():
+            raise ValueError(
+                f"{job.history_path} was made with other hyperparameters:\n  "
+                f"{history.hyperparameters}\n  not {job.hyperparameters.to_dict()}\n"
+                "delete that folder to fit again"
+            )
+        return history
     agent = FittedQ.load(job.start_agent, job.hyperparameters.device)
     data = ExperienceSet()
     for directory in job.episode_dirs:
