@@ -162,3 +162,25 @@ def test_preprocess_scales_without_uint8_wraparound():
     torch.testing.assert_close(out.flatten(), torch.tensor([-1.0, -1 / 128, 0.0, 127 / 128]))
     with pytest.raises(TypeError, match="uint8"):
         preprocess_frames(torch.zeros(1, 64, 64))
+
+
+def test_q_network_weights_start_with_keras_fans():
+    import math
+
+    from thesis_lib.networks import keras_fans
+
+    torch.manual_seed(0)
+    net = QNetwork()
+    conv1, conv2 = net.trunk[0].weight, net.trunk[3].weight
+    assert keras_fans(tuple(conv1.shape)) == (64, 16)  # fan_out = filters, not filters x 8 x 8
+    assert keras_fans(tuple(conv2.shape)) == (256, 32)
+    assert keras_fans(tuple(net.dense1.weight.shape)) == (1156, 256)
+    for weight, limit in (
+        (conv1, math.sqrt(6 / 80)),  # 3.7x torch's xavier limit sqrt(6 / 1088)
+        (conv2, math.sqrt(6 / 288)),  # 1.6x torch's sqrt(6 / 768)
+        (net.dense1.weight, math.sqrt(6 / 1412)),
+        (net.dense2.weight, math.sqrt(6 / 257)),
+    ):
+        assert float(weight.abs().max()) <= limit
+        assert float(weight.abs().max()) > 0.9 * limit  # uniform on the whole interval
+    assert all(float(m.bias.abs().max()) == 0 for m in (net.trunk[0], net.trunk[3], net.dense1))

@@ -317,3 +317,23 @@ def test_save_and_load_keep_the_q_function(tmp_path):
     np.testing.assert_array_equal(agent.q_values(frames), again.q_values(frames))
     assert again.histories[0].train_loss == agent.histories[0].train_loss
     assert again.hyperparameters == agent.hyperparameters
+
+
+def test_bootstrap_sampling_draws_with_replacement_and_is_reproducible():
+    data = random_transitions(60, seed=9)
+    settings = hp(iterations=3, full_batch=False, samples=16, sampling="bootstrap")
+    agent = FittedQ(settings)
+    rows = agent._iteration_rows(54, torch.Generator().manual_seed(0))
+    assert len(rows) == 54 and len(torch.unique(rows)) < 54  # some tuples twice, some never
+    epoch = FittedQ(hp(iterations=3, full_batch=False, samples=16))._iteration_rows(
+        54, torch.Generator().manual_seed(0)
+    )
+    assert sorted(epoch.tolist()) == list(range(54))  # an epoch uses every tuple once
+    runs = [FittedQ(settings).fit(data, progress=False).train_loss for _ in range(2)]
+    assert runs[0] == runs[1]
+    assert (
+        runs[0]
+        != FittedQ(hp(iterations=3, full_batch=False, samples=16))
+        .fit(data, progress=False)
+        .train_loss
+    )

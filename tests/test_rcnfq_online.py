@@ -13,8 +13,14 @@ import torch
 
 from environment.robot import link as robot_link
 from thesis_lib.data import load_experience
-from thesis_lib.rcnfq import FittedQ
-from thesis_lib.rcnfq_online import OnlineConfig, ZmqTransport, evaluate_policy, run_online
+from thesis_lib.rcnfq import FittedQ, preset
+from thesis_lib.rcnfq_online import (
+    OnlineConfig,
+    SideFit,
+    ZmqTransport,
+    evaluate_policy,
+    run_online,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,7 +77,8 @@ def test_a_resumed_run_ends_exactly_where_an_uninterrupted_one_ends(tmp_path):
 
 def test_make_experience_quick_is_loadable_and_deterministic(tmp_path):
     def make(out: Path) -> dict:
-        command = [sys.executable, "-m", "thesis_lib.data", "make-experience", "--budget", "quick"]
+        command = [sys.executable, "-m", "thesis_lib.chapter8", "make-experience"]
+        command += ["--budget", "quick"]
         command += ["--episode-length", "80", "--seed", "5", "--out", str(out), "--no-progress"]
         done = subprocess.run(
             command, check=False, cwd=ROOT, capture_output=True, text=True, timeout=300
@@ -85,6 +92,7 @@ def test_make_experience_quick_is_loadable_and_deterministic(tmp_path):
     assert first["counts"] == {"episodes": 4, "steps": 320, "frames": 324}
     assert [f["learning_rate"] for f in first["fits"]] == [1e-3, 2.5e-5, 2.5e-5]
     assert [f["full_batch"] for f in first["fits"]] == [True, True, False]
+    assert [f["training_tuples"] for f in first["fits"]] == [72] * 3  # one episode each (8.3.1)
     data = load_experience(tmp_path / "a")  # verifies every sha256
     assert np.allclose([e.epsilon[0] for e in data], [1.0, 0.5, 0.5, 0.2])
     assert not (tmp_path / "a.checkpoint").exists()
@@ -119,9 +127,10 @@ def test_the_committed_sample_loads_and_says_how_it_was_made():
     sample = ROOT / "data" / "experience_tuples"
     data = load_experience(sample)  # verifies the sha256s
     manifest = json.loads((sample / "manifest.json").read_text())
-    assert (
-        manifest["command"] == "python -m thesis_lib.data make-experience --budget quick --seed 0"
+    assert manifest["command"] == (
+        "python -m thesis_lib.chapter8 make-experience --budget quick --seed 0"
     )
+    assert manifest["online_config"]["replay"] == "episode"
     assert [e.n_steps for e in data] == [250] * 4
     assert np.isnan(data.episodes[0].q_predicted).all()
     assert (~np.isnan(data.episodes[3].q_predicted)).mean() > 0.6  # ε = 0.2
@@ -148,3 +157,92 @@ def test_one_link_serves_a_second_simulated_robot_after_the_first_exits():
                 data = link.collect(lambda s, t: 0, 5)
                 assert robot.wait(5.0) == 0
                 assert data["a"].tolist() == [0] * 5
+
+
+def test_each_fit_sees_its_own_episode_by_default_and_all_of_d_when_accumulating(tmp_path):
+    three = {"episodes": 3, "epsilon_schedule": (1.0, 0.5, 0.5)}
+    per_episode = run_online(tiny(**three), tmp_path / "episode", progress=False)
+    assert per_episode.config.replay == "episode"  # Section 8.3.1 is the default
+    assert [(h.n_train, h.n_validation) for h in per_episode.histories] == [(27, 3), (27, 3)]
+    accumulated = run_online(tiny(replay="accumulate", **three), tmp_path / "all", progress=False)
+    assert [(h.n_train, h.n_validation) for h in accumulated.histories] == [(27, 3), (54, 6)]
+    # the first fit sees the same batch either way; the second does not
+    assert per_episode.histories[0].train_loss == accumulated.histories[0].train_loss
+    assert per_episode.histories[1].train_loss != accumulated.histories[1].train_loss
+
+
+def two_side_fits() -> tuple[SideFit, ...]:
+    common = {"iterations": 3, "target_update_every": 2, "seed": 3, "device": "cpu"}
+    return (
+        SideFit("mini", 0, preset("comparison", full_batch=False, samples=8, **common)),
+        SideFit("no_dropout", 0, preset("no_dropout", samples=8, **common), max_steps=20),
+    )
+
+
+def test_one_and_two_workers_give_identical_histories(tmp_path):
+    config = tiny()
+    runs = [
+        run_online(config, tmp_path / f"w{w}", side_fits=two_side_fits(), workers=w, progress=False)
+        for w in (1, 2)
+    ]
+    one, two = runs
+    assert [h.train_loss for h in one.histories] == [h.train_loss for h in two.histories]
+    assert set(one.side_histories) == {"mini", "no_dropout"}
+    for name in one.side_histories:
+        assert one.side_histories[name].train_loss == two.side_histories[name].train_loss
+        assert one.side_histories[name].validation_loss == two.side_histories[name].validation_loss
+    assert one.side_histories["no_dropout"].n_train == 18  # its batch cut to 20 steps
+    for a, b in zip(weights(one.agent), weights(two.agent)):
+        assert torch.equal(a, b)
+
+
+def test_a_finished_fit_made_with_other_settings_is_refused(tmp_path):
+    config = tiny()
+    run_online(config, tmp_path, side_fits=two_side_fits(), progress=False)
+    changed = two_side_fits()[0]
+    changed = SideFit(changed.name, 0, preset("comparison", iterations=4, device="cpu", seed=3))
+    with pytest.raises(ValueError, match="other hyperparameters"):
+        run_online(config, tmp_path, side_fits=(changed,), progress=False)
+
+
+def test_the_old_make_experience_command_points_to_the_new_one():
+    done = subprocess.run(
+        [sys.executable, "-m", "thesis_lib.data", "make-experience", "--budget", "quick"],
+        check=False,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert "python -m thesis_lib.chapter8 make-experience --budget quick" in done.stderr
+
+
+def test_a_killed_fit_worker_is_reported_and_the_other_workers_stop(tmp_path):
+    import multiprocessing
+    import time
+    from concurrent.futures.process import BrokenProcessPool
+
+    from thesis_lib.fit_jobs import FitRunner
+    from thesis_lib.rcnfq_online import RunFolder
+
+    config = tiny(episodes=1, epsilon_schedule=(1.0,), fit_after_last=True)
+    run_online(config, tmp_path, progress=False, stop_after_stage=1)  # episode 1 only
+    folder = RunFolder(tmp_path, config)
+    folder.agent_before_fit(0, FittedQ(config.fit_hyperparameters(0)))
+    long = preset("comparison", iterations=100_000, device="cpu", seed=3)
+    jobs = [folder.fit_job(f"long_{i}", 0, long) for i in range(2)]
+    start = time.monotonic()
+    broken = pytest.raises(BrokenProcessPool)
+    with broken, FitRunner(workers=2, progress=False) as runner:
+        futures = [runner.submit(job) for job in jobs]
+        while not (Path(jobs[0].folder) / "progress.json").exists():
+            assert time.monotonic() - start < 120, "the worker never started"
+            time.sleep(0.2)
+        multiprocessing.active_children()[0].kill()
+        runner.result(futures[0], poll_s=0.2)
+    assert time.monotonic() - start < 180
+    deadline = time.monotonic() + 10
+    while multiprocessing.active_children() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not multiprocessing.active_children(), "a fit worker outlived the failed run"

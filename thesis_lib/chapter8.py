@@ -197,6 +197,7 @@ def make_experience(
     seed: int = 0,
     *,
     iteration_scale: float | None = None,
+    episode_length: int | None = None,
     transport: str = "inprocess",
     torch_threads: int = 1,
     overwrite: bool = False,
@@ -210,14 +211,17 @@ def make_experience(
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists; pass --overwrite to replace it")
+    overrides = {} if episode_length is None else {"episode_length": episode_length}
     config = experiment_config(
-        budget, seed, iteration_scale, transport=transport, torch_threads=torch_threads
+        budget, seed, iteration_scale, transport=transport, torch_threads=torch_threads, **overrides
     )
     checkpoint = out.with_name(out.name + ".checkpoint")
     run = run_online(config, checkpoint, progress=progress)
     command = f"python -m thesis_lib.chapter8 make-experience --budget {budget} --seed {seed}"
     if iteration_scale is not None:
         command += f" --iteration-scale {iteration_scale}"
+    if episode_length is not None:
+        command += f" --episode-length {episode_length}"
     write_experience(
         run.experience,
         out,
@@ -263,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     make.add_argument("--seed", type=int, default=0)
     make.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"default {DEFAULT_OUT}")
     make.add_argument("--iteration-scale", type=float, default=None)
+    make.add_argument("--episode-length", type=int, default=None)
     make.add_argument("--transport", choices=("inprocess", "zmq"), default="inprocess")
     make.add_argument(
         "--threads",
@@ -278,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
         args.budget,
         args.seed,
         iteration_scale=args.iteration_scale,
+        episode_length=args.episode_length,
         transport=args.transport,
         torch_threads=args.threads,
         overwrite=args.overwrite,

@@ -227,10 +227,18 @@ def figure_8_6(kit_summary: pd.DataFrame) -> Figure:
     return fig
 
 
-def figure_8_7(history: Any) -> Figure:
-    """Figure 8.7: NFQ without dropout, mini-batch RMSprop, η = 2.5e-4 (overfitting)."""
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    plot_learning_curves(history, ax, log_scale=True)
-    ax.set_title("Figure 8.7: no dropout, mini batch, η = 2.5e-4")
+def figure_8_7(history: Any, with_dropout: Any | None = None) -> Figure:
+    """Figure 8.7: NFQ without dropout, mini-batch RMSprop, η = 2.5e-4 (overfitting).
+
+    ``with_dropout``, the same fit (data, start, budget) with dropout on, is drawn
+    beside it on the same axes scale, so the difference dropout makes is visible.
+    """
+    panels = 1 if with_dropout is None else 2
+    fig, axes = plt.subplots(1, panels, figsize=(7 * panels, 4.2), squeeze=False, sharey=True)
+    plot_learning_curves(history, axes[0, 0], log_scale=True)
+    axes[0, 0].set_title("Figure 8.7: no dropout, mini batch, η = 2.5e-4")
+    if with_dropout is not None:
+        plot_learning_curves(with_dropout, axes[0, 1], log_scale=True)
+        axes[0, 1].set_title("the same fit with dropout 0.25 (kit addition)")
     fig.tight_layout()
     return fig
