@@ -11,7 +11,7 @@ Importing this package is cheap; the pieces live in submodules:
 * :mod:`environment.race.driver` -- the built-in pure-pursuit driver (Section 7.2);
 * :mod:`environment.race.capture` -- the Section 7.2 training images;
 * :mod:`environment.race.server` / :mod:`environment.race.client` -- ZeroMQ
-  race servers (Section 5.3.1);
+  race servers (Section 5.3.1), over :mod:`environment.race.transport`;
 * :mod:`environment.race.figures` -- Figures 5.1 and 5.2.
 
 See ``environment/race/README.md`` for the model, units and wire messages.

@@ -37,6 +37,7 @@ import numpy as np
 import zmq
 
 from environment.lifecycle import die_with_parent
+from environment.race.transport import ServerError, request
 from environment.wire import WireError, decode, encode
 
 PARENT_CHECK_SECONDS = 0.5
@@ -155,10 +156,6 @@ def _kill_all() -> None:
         server.stop(timeout=1.0)
 
 
-class ServerError(RuntimeError):
-    """A race server failed to start, died, or stopped answering."""
-
-
 class RaceServer:
     """One race server process (Section 5.3.1), started and stopped from Python.
 
@@ -237,8 +234,6 @@ class RaceServer:
             return
         if proc.poll() is None and self.endpoint is not None:
             try:
-                from environment.race.client import request
-
                 request(self.endpoint, {"cmd": "close"}, timeout=min(timeout, 1.0))
             except (ServerError, OSError, zmq.ZMQError):
                 pass  # it may already be dead or stuck: terminated and killed below
