@@ -194,3 +194,27 @@ def item(key: str) -> Item:
 def items_for(notebook: str) -> list[Item]:
     """The items a notebook is responsible for, in thesis order."""
     return [i for i in _ITEMS if i.notebook == notebook]
+
+
+def thesis_q_frame():
+    """Table 8.5's thesis numbers as a long ``pandas.DataFrame`` (episode, action, mean,
+    min, max, action_count); NaN where the thesis prints "-" (no greedy action)."""
+    import numpy as np
+    import pandas as pd
+
+    values = item("Table 8.5").thesis_values
+    rows = []
+    for episode, counts in values["action_count"].items():
+        for a, name in enumerate(values["actions"]):
+            has_q = episode in values["mean_q"]
+            rows.append(
+                {
+                    "episode": episode,
+                    "action": name,
+                    "mean": values["mean_q"][episode][a] if has_q else np.nan,
+                    "min": values["min_q"][episode][a] if has_q else np.nan,
+                    "max": values["max_q"][episode][a] if has_q else np.nan,
+                    "action_count": counts[a],
+                }
+            )
+    return pd.DataFrame(rows)

@@ -264,7 +264,7 @@ def table_8_5(kit_summary: pd.DataFrame) -> pd.DataFrame:
     (columns episode, action, mean, min, max, action_count). NaN means no greedy
     action was taken (the thesis prints "-").
     """
-    from thesis_lib.plots.rcnfq import thesis_q_frame
+    from thesis_lib.registry import thesis_q_frame
 
     thesis = thesis_q_frame().rename(
         columns={c: f"thesis {c}" for c in ("mean", "min", "max", "action_count")}
