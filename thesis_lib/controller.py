@@ -417,11 +417,10 @@ class RemotePolicyEvaluator:
 
     def _check_server_config(self, index: int, client: Any) -> None:
         """Refuse a server whose car or timing differs from ``config`` (its races would differ)."""
-        connection = getattr(client, "_conn", None)
-        if connection is None:
+        served_config = getattr(client, "served_config", None)
+        if served_config is None:
             return  # not a RemotePixelRaceEnv; nothing to ask
-        reply, _ = connection.request({"cmd": "config"})
-        served = reply["config"]
+        served = served_config()
         wanted = json.loads(json.dumps(dataclasses.asdict(self.config.race_config()), default=str))
         keys = ("physics_dt", "physics_steps_per_control", "speed_limit_kmh", "image_size", "car")
         differ = [k for k in keys if served.get(k) != wanted.get(k)]
@@ -637,7 +636,7 @@ def run_configuration_grid(
         folder = Path(checkpoint_dir)
         folder.mkdir(parents=True, exist_ok=True)
         pool = stack.enter_context(
-            concurrent.futures.ProcessPoolExecutor(
+            WorkerPool(
                 max_workers=min(int(workers), len(plans)),
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=die_with_parent,  # a killed notebook takes its workers with it
@@ -655,7 +654,7 @@ def run_configuration_grid(
         except BaseException:
             # An interrupted kernel or a failed run: stop the other runs now instead
             # of waiting for them (their checkpoints let a re-run resume).
-            _stop_workers(pool)
+            pool.terminate_workers()
             raise
         pool.shutdown()
         # The finished runs, read back from their checkpoints (no evaluation happens).
@@ -699,14 +698,18 @@ def _watch_grid(futures, checkpoints, plans, progress: bool, poll_s: float = 5.0
             bar.refresh()
 
 
-def _stop_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
-    """Terminate a process pool's workers (the executor itself can only wait for them)."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in processes:
-        process.terminate()
-    for process in processes:
-        process.join(timeout=5)
+class WorkerPool(concurrent.futures.ProcessPoolExecutor):
+    """A process pool that can also stop its workers now (Python 3.14 adds this to the
+    standard executor as ``terminate_workers``; 3.11's can only wait for them)."""
+
+    def terminate_workers(self) -> None:
+        """Cancel what has not started and terminate the running workers."""
+        processes = list((self._processes or {}).values())
+        self.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join(timeout=5)
 
 
 def _describe(key: tuple[float, int]) -> str:

@@ -81,6 +81,11 @@ class RemotePixelRaceEnv(gym.Env):
         _, arrays = self._conn.request({"cmd": "render"})
         return arrays["rgb"].copy()
 
+    def served_config(self) -> dict:
+        """The server's :class:`~environment.race.simulator.RaceConfig`, as JSON values."""
+        reply, _ = self._conn.request({"cmd": "config"})
+        return reply["config"]
+
     def ping(self) -> int:
         """The server's pid (raises if it does not answer)."""
         reply, _ = self._conn.request({"cmd": "ping"})

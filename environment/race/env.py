@@ -86,6 +86,11 @@ class PixelRaceEnv(gym.Env):
         self._last_fitness = 0.0
 
     @property
+    def track(self) -> str:
+        """The name of the track the next episode runs on (as ``RemotePixelRaceEnv.track``)."""
+        return self._track.name
+
+    @property
     def batch(self) -> RaceBatch:
         """The underlying one-car :class:`RaceBatch`."""
         return self._batch

@@ -108,7 +108,7 @@ def _handle(header, arrays, current, env_for):
     if cmd == "ping":
         return {"ok": True, "pid": os.getpid()}, {}, current, False
     if cmd == "reset":
-        track = header.get("track") or current._track.name
+        track = header.get("track") or current.track
         env = env_for(str(track))
         obs, info = env.reset(
             seed=header.get("seed"), options={"backwards": bool(header.get("backwards", False))}

@@ -232,6 +232,23 @@ class RobotLink:
             return self._latest_arrival > arrivals_at_request or announced == UNSTAMPED
         return f.frame >= announced
 
+    @property
+    def awaiting_reply(self) -> bool:
+        """Whether the last step message still waits for an action or stop reply."""
+        return self._awaiting_reply
+
+    def act(self, action: int, timeout: float = 5.0) -> Step:
+        """Reply with ``action``, wait for the next step, and check the robot echoed it.
+
+        Raises :class:`RobotProtocolError` if the robot reports another action."""
+        self.send_action(action)
+        step = self.next_step(timeout)
+        if step.action != action:
+            raise RobotProtocolError(
+                f"robot reports action {step.action} at step {step.info['t']}; sent {action}"
+            )
+        return step
+
     def send_action(self, action: int) -> None:
         """Reply to the last step message with the next action (0..3, Section 6.8)."""
         if not isinstance(action, (int, np.integer)) or not 0 <= int(action) < len(ACTIONS):
@@ -268,12 +285,7 @@ class RobotLink:
         out: dict[str, list] = {"s": [], "a": [], "r": [], "s_prime": [], "pose": []}
         for t in range(n_steps):
             action = int(policy(s, t))
-            self.send_action(action)
-            step = self.next_step(timeout)
-            if step.action != action:
-                raise RobotProtocolError(
-                    f"robot reports action {step.action} at step {t + 1}; sent {action}"
-                )
+            step = self.act(action, timeout)
             out["s"].append(s)
             out["a"].append(action)
             out["r"].append(step.reward)
