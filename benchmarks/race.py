@@ -27,6 +27,7 @@ import torch
 
 from environment.race.env import PixelRaceEnv
 from environment.race.simulator import RaceBatch
+from thesis_lib.objective import race_fitness
 
 
 def timed(fn, repeat: int) -> float:
@@ -114,7 +115,7 @@ def population_evaluation(control_steps: int) -> dict:
             actions = np.stack([(out[:, 0] + out[:, 1]) / 2, out[:, 2]], axis=1)
             obs, _ = batch.step(actions)
     total = time.perf_counter() - start
-    fitness = batch.fitness().reshape(96, 2).min(axis=1)
+    fitness = race_fitness(batch.signals()).reshape(96, 2).min(axis=1)
     return {
         "total": total,
         "networks": net_time,

@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from environment.race.server import RaceServerPool
-from environment.race.simulator import race_fitness
 from thesis_lib.controller import (
     N_PARAMETERS,
     BatchedPolicyEvaluator,
@@ -26,6 +25,7 @@ from thesis_lib.controller import (
 )
 from thesis_lib.networks import CNNCompressor
 from thesis_lib.neuroevolution import NeuroevolutionHyperparameters, initial_population
+from thesis_lib.objective import race_fitness
 
 SHORT = PolicyEvaluationConfig(episode_steps=12)
 

@@ -8,9 +8,11 @@ from gymnasium.utils.env_checker import check_env
 import environment  # noqa: F401  (registers PixelRace-v0)
 from environment.race.driver import PurePursuitDriver
 from environment.race.render import Renderer, downsample_luminance
-from environment.race.simulator import RaceBatch, RaceConfig, race_fitness
+from environment.race.reward import race_score
+from environment.race.simulator import RaceBatch, RaceConfig
 from environment.race.tracks import builtin_tracks, make_track, mirror_track
 from environment.race.vector import PixelRaceVectorEnv
+from thesis_lib.objective import race_fitness
 
 
 @pytest.fixture(scope="module")
@@ -182,6 +184,18 @@ def test_fitness_formula_of_section_7_5():
         "control_change": [0.05],
     }
     assert race_fitness(sig)[0] == pytest.approx(300 - 3 + 2 - 5)
+
+
+def test_default_reward_score_is_the_section_7_5_fitness_to_the_bit():
+    rng = np.random.default_rng(0)
+    sig = {
+        "distance": rng.normal(100, 80, 500),
+        "damage": rng.exponential(500, 500),
+        "max_velocity": rng.uniform(0, 10, 500),
+        "control_change": rng.exponential(0.05, 500),
+    }
+    sig["distance"][:3] = (0.0, -0.0, 1e-300)
+    np.testing.assert_array_equal(race_score(sig).view(np.int64), race_fitness(sig).view(np.int64))
 
 
 def test_control_change_is_mean_absolute_change_per_step():

@@ -11,7 +11,7 @@ The policy of Chapter 7 (Sections 7.3-7.5):
 3. the control mapping of Section 7.4 (:func:`control_mapping`):
    steering = (o1 + o2) / 2 clipped to [-1, 1], acceleration = o3 clipped to [0, 1].
 
-The objective of Section 7.5 is :func:`environment.race.simulator.race_fitness`
+The objective of Section 7.5 is :func:`thesis_lib.objective.race_fitness`
 of the race signals (distance, damage, maximum velocity and the mean control
 change c, defined in ``environment/race/README.md``). A candidate's fitness is
 its **minimum over the two mirror-image tracks** (REFERENCE_NOTES.md), so a
@@ -63,7 +63,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from environment.lifecycle import die_with_parent
-from environment.race.simulator import RaceBatch, RaceConfig, race_fitness
+from environment.race.simulator import RaceBatch, RaceConfig
 from thesis_lib.compressor import images_to_tensor, normalise_features
 from thesis_lib.flat_params import model_to_vector, vector_to_model
 from thesis_lib.networks import CNNCompressor, ElmanController
@@ -73,6 +73,7 @@ from thesis_lib.neuroevolution import (
     checkpoint_progress,
     neuroevolution,
 )
+from thesis_lib.objective import race_fitness
 from thesis_lib.seeding import sub_seed
 
 N_PARAMETERS = ElmanController.parameters_per_controller()
@@ -386,7 +387,7 @@ def evaluate_controller_env(
     env = PixelRaceEnv(track=config.tracks[0], config=config.race_config())
     with torch_threads(config.threads):
         fitness = [
-            float(_run_episode(env, w, cnn, config, track)["fitness"]) for track in config.tracks
+            float(race_fitness(_run_episode(env, w, cnn, config, track))) for track in config.tracks
         ]
     return min(fitness)
 
@@ -440,7 +441,7 @@ class RemotePolicyEvaluator:
             infos = [
                 _run_episode(env, weights, self.cnn, self.config, t) for t in self.config.tracks
             ]
-            out[k] = min(float(info["fitness"]) for info in infos)
+            out[k] = min(float(race_fitness(info)) for info in infos)
 
     def __call__(self, population: np.ndarray) -> np.ndarray:
         pop = _check_population(population)
@@ -522,7 +523,7 @@ def builtin_driver_fitness(config: PolicyEvaluationConfig = PolicyEvaluationConf
     driver = PurePursuitDriver()
     for _ in range(config.race_config().episode_control_steps):
         batch.step(driver.act(batch), observe=False)
-    fitness = batch.fitness()
+    fitness = race_fitness(batch.signals())
     out = {t: float(f) for t, f in zip(config.tracks, fitness)}
     out["min"] = float(fitness.min())
     return out

@@ -5,7 +5,8 @@ Importing this package is cheap; the pieces live in submodules:
 * :mod:`environment.race.tracks` -- tracks as data, the two mirror tracks (Section 5.2);
 * :mod:`environment.race.render` -- the batched driver's-view camera (Figure 5.1);
 * :mod:`environment.race.simulator` -- ``RaceBatch`` (batched physics, race
-  signals) and ``race_fitness`` (Section 7.5);
+  signals, the measurements the Section 7.5 objective is made of);
+* :mod:`environment.race.reward` -- the envs' documented default reward;
 * :mod:`environment.race.env` / :mod:`environment.race.vector` -- ``PixelRace-v0``
   as a Gymnasium env and vector env;
 * :mod:`environment.race.driver` -- the built-in pure-pursuit driver (Section 7.2);

@@ -8,8 +8,10 @@ is held for ``physics_steps_per_control`` physics steps of 0.022 s.
   view downsampled to 64x64 (Figure 5.1b). No channel axis.
 * Action: ``Box([-1, 0], [1, 1], float32)`` = (steering, acceleration),
   steering positive to the left (Section 7.4).
-* Reward: the change of the Section 7.5 fitness over the step, so the return
-  of an episode is its race fitness.
+* Reward: the world's documented default (:mod:`environment.race.reward`), the
+  change of the race score over the step, so the return of an episode is its
+  score ``info["fitness"]``; with the default weights that is the Section 7.5
+  fitness (the GA's objective itself is :mod:`thesis_lib.objective`).
 * ``terminated`` is always False (the car cannot finish or die); ``truncated``
   becomes True after ``episode_steps`` (default 500 control steps = 99 s).
 * ``info``: ``distance`` (m), ``damage``, ``speed`` and ``max_velocity`` (km/h),
@@ -29,7 +31,8 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 
-from environment.race.simulator import RaceBatch, RaceConfig, race_fitness
+from environment.race.reward import race_score
+from environment.race.simulator import RaceBatch, RaceConfig
 from environment.race.tracks import Track, get_track
 
 
@@ -120,7 +123,7 @@ class PixelRaceEnv(gym.Env):
     def _info(self) -> dict:
         sig = self._batch.signals()
         info = {k: (v[0].item() if hasattr(v[0], "item") else v[0]) for k, v in sig.items()}
-        info["fitness"] = float(race_fitness(sig)[0])
+        info["fitness"] = float(race_score(sig)[0])
         info["track"] = self._track.name
         info["control_step"] = self._batch.control_steps
         return info

@@ -1,4 +1,4 @@
-"""Batched car physics, race signals and fitness (Sections 5.2, 7.4 and 7.5).
+"""Batched car physics and race signals (Sections 5.2, 7.4 and 7.5).
 
 :class:`RaceBatch` simulates N cars at once, each on its own track, with numpy
 array operations (no Python loop over cars). It is the fast API the genetic
@@ -7,7 +7,11 @@ algorithm uses directly::
     batch = RaceBatch(["track_a", "track_b"] * 96)
     obs = batch.reset(seed=0)                      # (N, 64, 64) uint8
     obs, signals = batch.step(actions)             # actions (N, 2): steering, acceleration
-    fitness = race_fitness(batch.signals())        # Section 7.5, (N,)
+    signals = batch.signals()                      # measurements, (N,) each
+
+The world reports measurements only; the GA's Section 7.5 objective made from
+them is :func:`thesis_lib.objective.race_fitness`, and the envs' default reward
+is :mod:`environment.race.reward`.
 
 Timing (Section 7.4): the physics step is ``physics_dt = 0.022`` s; one
 control step repeats the action for ``physics_steps_per_control = 9`` physics
@@ -134,35 +138,6 @@ class RaceConfig:
         if self.episode_unit == "physics":
             return -(-int(self.episode_steps) // self.physics_steps_per_control)
         raise ValueError(f"episode_unit must be 'control' or 'physics', got {self.episode_unit!r}")
-
-
-@dataclass(frozen=True)
-class FitnessWeights:
-    """Weights of the Section 7.5 objective."""
-
-    damage: float = 0.003
-    """Penalty per damage point (0.003)."""
-    max_velocity: float = 0.2
-    """Reward per km/h of maximum velocity (0.2)."""
-    control_change: float = 100.0
-    """Penalty per unit of cumulative control change c (100)."""
-
-
-def race_fitness(signals: dict, weights: FitnessWeights = FitnessWeights()) -> np.ndarray:
-    """Section 7.5: ``distance - 0.003 damage + 0.2 max_velocity - 100 c`` per race.
-
-    ``signals`` holds arrays (or scalars) ``distance`` (m), ``damage``,
-    ``max_velocity`` (km/h) and ``control_change`` (c, the mean absolute change
-    of the clipped control signals per control step, see the module docstring).
-    With the defaults a perfect driver at the 10 km/h limit scores at most
-    about 275 m + 2 = 277 in 500 control steps.
-    """
-    return (
-        np.asarray(signals["distance"], dtype=np.float64)
-        - weights.damage * np.asarray(signals["damage"], dtype=np.float64)
-        + weights.max_velocity * np.asarray(signals["max_velocity"], dtype=np.float64)
-        - weights.control_change * np.asarray(signals["control_change"], dtype=np.float64)
-    )
 
 
 class RaceBatch:
@@ -378,10 +353,6 @@ class RaceBatch:
             "arc_length": self._s.copy(),
             "collisions": self.collisions.copy(),
         }
-
-    def fitness(self, weights: FitnessWeights = FitnessWeights()) -> np.ndarray:
-        """Section 7.5 fitness of every car's race so far."""
-        return race_fitness(self.signals(), weights)
 
     def with_config(self, **changes) -> RaceConfig:
         """A copy of this batch's config with fields changed (convenience for callers)."""

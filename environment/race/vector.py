@@ -19,7 +19,8 @@ and ignores its actions). ``infos`` holds the race signals as arrays.
 
 The GA need not go through Gymnasium at all: :attr:`PixelRaceVectorEnv.batch`
 is the :class:`RaceBatch` with ``reset(seed)``, ``step(actions) -> (obs,
-signals)`` and ``fitness()``.
+signals)`` and ``signals()``; rewards are the change of
+:func:`environment.race.reward.race_score`.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from environment.race.env import action_space, make_config, observation_space
-from environment.race.simulator import RaceBatch, RaceConfig, race_fitness
+from environment.race.reward import race_score
+from environment.race.simulator import RaceBatch, RaceConfig
 
 
 class PixelRaceVectorEnv(VectorEnv):
@@ -98,7 +100,7 @@ class PixelRaceVectorEnv(VectorEnv):
 
     def _infos(self) -> dict:
         sig = self.batch.signals()
-        sig["fitness"] = race_fitness(sig)
+        sig["fitness"] = race_score(sig)
         return sig
 
     def render(self):
