@@ -21,7 +21,6 @@ The messages are documented in ``environment/race/README.md``.
 from __future__ import annotations
 
 import argparse
-import atexit
 import json
 import os
 import select
@@ -29,14 +28,13 @@ import signal
 import subprocess
 import sys
 import time
-import weakref
 from dataclasses import asdict
 from typing import Self
 
 import numpy as np
 import zmq
 
-from environment.lifecycle import die_with_parent
+from environment.lifecycle import ChildRegistry, die_with_parent, end_process, spawn_module
 from environment.race.transport import ServerError, request
 from environment.wire import WireError, decode, encode
 
@@ -147,13 +145,7 @@ def _config_dict(env) -> dict:
 
 # --------------------------------------------------------------------------- parent side
 
-_LIVE: weakref.WeakSet = weakref.WeakSet()
-
-
-@atexit.register
-def _kill_all() -> None:
-    for server in list(_LIVE):
-        server.stop(timeout=1.0)
+_LIVE = ChildRegistry(lambda server: server.stop(timeout=1.0))
 
 
 class RaceServer:
@@ -181,23 +173,13 @@ class RaceServer:
         return self._wait_ready()
 
     def _spawn(self) -> None:
-        cmd = [
-            sys.executable,
-            "-m",
+        args = ["--parent", str(os.getpid()), "--host", self.host]
+        self.process = spawn_module(
             "environment.race.server",
-            "--parent",
-            str(os.getpid()),
-            "--host",
-            self.host,
-            "--config",
-            json.dumps(self.overrides),
-        ]
-        env = dict(os.environ)
-        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
-        env.setdefault("OMP_NUM_THREADS", "1")
-        self.process = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
+            [*args, "--config", json.dumps(self.overrides)],
+            env_defaults={"OMP_NUM_THREADS": "1"},
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
         )
         self.endpoint = None
         _LIVE.add(self)
@@ -237,14 +219,7 @@ class RaceServer:
                 request(self.endpoint, {"cmd": "close"}, timeout=min(timeout, 1.0))
             except (ServerError, OSError, zmq.ZMQError):
                 pass  # it may already be dead or stuck: terminated and killed below
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            try:
-                proc.wait(timeout=timeout)
-                break
-            except subprocess.TimeoutExpired:
-                proc.send_signal(sig)
-        else:
-            proc.wait(timeout=timeout)
+        end_process(proc, timeout)
         for stream in (proc.stdout, proc.stderr):
             if stream is not None:
                 stream.close()

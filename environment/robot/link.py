@@ -30,20 +30,16 @@ process died raises at once with its exit status and the tail of its stderr.
 
 from __future__ import annotations
 
-import atexit
-import os
 import subprocess
-import sys
 import tempfile
 import time
-import weakref
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any, NamedTuple, Self
 
 import numpy as np
 import zmq
 
+from environment.lifecycle import ChildRegistry, end_process, spawn_module
 from environment.robot.protocol import (
     DEFAULT_FRAME_ADDRESS,
     DEFAULT_STEP_ADDRESS,
@@ -321,13 +317,7 @@ class RobotLink:
         self.close()
 
 
-_LIVE_ROBOTS: weakref.WeakSet = weakref.WeakSet()
-
-
-@atexit.register
-def _kill_leftover_robots() -> None:
-    for robot in list(_LIVE_ROBOTS):
-        robot.close()
+_LIVE_ROBOTS = ChildRegistry(lambda robot: robot.close())
 
 
 class SimulatedRobot:
@@ -363,16 +353,13 @@ class SimulatedRobot:
         self._stderr = None
 
     def start(self) -> SimulatedRobot:
-        root = str(Path(__file__).resolve().parents[2])
-        env = dict(os.environ)
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 (kept open for the process's life)
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "environment.robot.robot_process", *self.args],
+        self.process = spawn_module(
+            "environment.robot.robot_process",
+            self.args,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=self._stderr,
-            env=env,
         )
         _LIVE_ROBOTS.add(self)
         self.link.add_liveness_check(self.failure)
@@ -401,12 +388,7 @@ class SimulatedRobot:
     def close(self) -> None:
         """Terminate the process if it still runs, kill it if it ignores that."""
         if self.process is not None and self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(3.0)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(3.0)
+            end_process(self.process, 3.0, wait_first=False)
         if self._stderr is not None:
             self._stderr.close()
             self._stderr = None
