@@ -289,3 +289,27 @@ def test_kit_loader_reports_a_missing_episode_file(tmp_path):
     (tmp_path / "exp" / "episode_000.npz").unlink()
     with pytest.raises(ExperienceFormatError, match=r"episode_000\.npz: listed in .* but missing"):
         load_experience(tmp_path / "exp")
+
+
+@pytest.mark.parametrize("suffix", ["", ".zip"])
+def test_a_failed_write_leaves_no_temporary_and_keeps_the_old_data(tmp_path, suffix):
+    target = tmp_path / f"tuples{suffix}"
+    write_2016_layout(make_set(), target)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    unsavable = make_set()
+    # An object array cannot be saved without pickle: the write fails after the
+    # D_s/D_a/D_r/D_s_prime files are already in the temporary folder or zip.
+    unsavable.extras["episode_r_history"] = np.array([{"not": "numbers"}], dtype=object)
+    with pytest.raises(ValueError, match="allow_pickle"):
+        write_2016_layout(unsavable, target, overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    assert load_2016_layout(target).equals(load_2016_layout(target))
+    assert len(load_2016_layout(target)) == len(make_set())
+
+
+def test_a_failed_kit_write_leaves_no_temporary(tmp_path):
+    unsavable = make_set()
+    unsavable.extras["episode_r_history"] = np.array([{"not": "numbers"}], dtype=object)
+    with pytest.raises(ValueError, match="allow_pickle"):
+        write_experience(unsavable, tmp_path / "kit", generator="test")
+    assert list(tmp_path.iterdir()) == []

@@ -1,8 +1,9 @@
 """Data the experiments read: the Section 7.2 training images and the Chapter 8
 experience tuples.
 
-Names are re-exported lazily from the submodules (``images``, ``experience``),
-so importing one kind of data never loads the other.
+Names are re-exported lazily from the submodules (``images``; for experience
+tuples ``episodes``, ``kit_format`` and ``layout_2016``, all three also
+re-exported by ``experience``), so importing one kind of data never loads the other.
 """
 
 from __future__ import annotations
@@ -12,19 +13,19 @@ from typing import Any
 
 _EXPORTS: dict[str, str] = {
     # name: submodule
-    "ACTION_NAMES": "experience",
-    "Episode": "experience",
-    "ExperienceFormatError": "experience",
-    "ExperienceSet": "experience",
-    "PIXEL_SCALINGS": "experience",
-    "Transitions": "experience",
-    "decode_pixels": "experience",
-    "detect_pixel_scaling": "experience",
-    "encode_pixels": "experience",
-    "load_2016_layout": "experience",
-    "load_experience": "experience",
-    "write_2016_layout": "experience",
-    "write_experience": "experience",
+    "ACTION_NAMES": "episodes",
+    "Episode": "episodes",
+    "ExperienceFormatError": "episodes",
+    "ExperienceSet": "episodes",
+    "PIXEL_SCALINGS": "layout_2016",
+    "Transitions": "episodes",
+    "decode_pixels": "layout_2016",
+    "detect_pixel_scaling": "layout_2016",
+    "encode_pixels": "layout_2016",
+    "load_2016_layout": "layout_2016",
+    "load_experience": "kit_format",
+    "write_2016_layout": "layout_2016",
+    "write_experience": "kit_format",
     "training_images": "images",
     "track_labels": "images",
 }
