@@ -21,10 +21,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from thesis_lib.budgets import BUDGET_NAMES
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
 RESULTS_ROOT = REPO_ROOT / "results"
-BUDGETS = ("quick", "thesis")
+BUDGETS = BUDGET_NAMES
 
 DEFAULT_TIMEOUT_S = {"quick": 20 * 60, "thesis": 12 * 60 * 60}
 """Per-notebook wall-clock limit. Quick runs are meant for CI and take minutes."""

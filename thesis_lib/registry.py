@@ -91,7 +91,7 @@ _ITEMS = [
                 "best_generation": 8,
                 "note": "collapsed to a max of 78.7 at generation 23",
             },
-            "mutpb=0.02,tournament=10": {"note": "slightly lower max than 0.02/2"},
+            "mutpb=0.02,tournament=10": {"note": "slightly below 0.02/2"},
             "all": {"first_generation_above_250": "<= 10"},
         },
     ),
@@ -218,3 +218,21 @@ def thesis_q_frame():
                 }
             )
     return pd.DataFrame(rows)
+
+
+def figure_7_4_thesis_rows() -> dict[tuple[float, int], tuple[str, str, str]]:
+    """Section 7.6.2 per (mutation probability, tournament size), as a comparison table
+    prints it: (best fitness, generation of the best, note); ``"-"`` where the thesis
+    gives no generation, and the note in place of a best it gives no number for."""
+    rows = {}
+    for name, values in item("Figure 7.4").thesis_values.items():
+        if not name.startswith("mutpb="):
+            continue
+        mutpb, tournament = (part.split("=")[1] for part in name.split(","))
+        note = values.get("note", "")
+        if "fitness_at_generation_10" in values:
+            note = f"{values['fitness_at_generation_10']} by generation 10"
+        best = str(values["best"]) if "best" in values else note
+        generation = str(values["best_generation"]) if "best_generation" in values else "-"
+        rows[(float(mutpb), int(tournament))] = (best, generation, note if "best" in values else "")
+    return rows
