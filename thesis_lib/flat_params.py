@@ -15,6 +15,7 @@ from torch import nn
 
 
 def parameter_count(model: nn.Module) -> int:
+    """Number of scalar parameters, trainable or not (the length of :func:`model_to_vector`)."""
     return sum(p.numel() for p in model.parameters())
 
 

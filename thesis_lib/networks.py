@@ -16,6 +16,9 @@ from typing import Literal
 import torch
 from torch import nn
 
+# count_parameters: the one definition lives with the flat vectors it measures
+from thesis_lib.flat_params import parameter_count as count_parameters  # noqa: F401
+
 IMAGE_SHAPE = (1, 64, 64)
 """Every network in the thesis reads one 64x64 grayscale image (channels first)."""
 
@@ -265,8 +268,3 @@ def preprocess_frames(frames: torch.Tensor) -> torch.Tensor:
     if frames.dim() == 3:
         frames = frames.unsqueeze(1)
     return (frames.float() - 128.0) / 128.0
-
-
-def count_parameters(model: nn.Module) -> int:
-    """Number of scalar parameters, trainable or not."""
-    return sum(p.numel() for p in model.parameters())
