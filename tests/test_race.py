@@ -281,7 +281,8 @@ def test_user_track_and_clear_errors():
 def test_committed_training_images_are_what_the_capture_script_makes():
     from pathlib import Path
 
-    from environment.race.capture import capture_training_images, load_training_images
+    from environment.race.capture import capture_training_images
+    from thesis_lib.data.images import training_images as load_training_images
 
     committed = load_training_images(Path(__file__).parent.parent / "data" / "training_images")
     fresh = capture_training_images()

@@ -74,16 +74,6 @@ def save_training_images(out_dir: Path | str = Path("data/training_images")) -> 
     return paths
 
 
-def load_training_images(directory: Path | str = Path("data/training_images")) -> np.ndarray:
-    """The training set as a (40, 64, 64) uint8 array, in file-name order."""
-    files = sorted(Path(directory).glob("track_*.png"))
-    if not files:
-        raise FileNotFoundError(
-            f"no track_*.png in {directory}; run `python -m environment.race.capture {directory}`"
-        )
-    return np.stack([np.asarray(Image.open(f).convert("L")) for f in files])
-
-
 if __name__ == "__main__":
     target = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("data/training_images")
     written = save_training_images(target)
