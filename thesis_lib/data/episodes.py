@@ -113,6 +113,17 @@ def _as_frames(array: np.ndarray, name: str, count: str = "N") -> np.ndarray:
     return array
 
 
+def check_action_ids(actions: np.ndarray, n_actions: int, where: str, name: str) -> None:
+    """Raise naming the first entry of ``actions`` that is not an id in ``0..n_actions - 1``."""
+    out = (actions < 0) | (actions >= n_actions)
+    if out.any():
+        i = int(np.flatnonzero(out)[0])
+        raise ExperienceFormatError(
+            f"{where}: {name}[{i}] = {actions[i]} is not an action id in "
+            f"0..{n_actions - 1} ({', '.join(ACTION_NAMES[:n_actions])})"
+        )
+
+
 def _check_finite(values: np.ndarray, where: str, name: str, allow_nan: bool = False) -> None:
     """Raise naming the first entry that is NaN/inf (inf only, with ``allow_nan``)."""
     values = np.asarray(values)
@@ -170,13 +181,7 @@ class Episode:
             raise ExperienceFormatError(
                 f"{where}: actions must be integer ids, got dtype {actions.dtype}"
             )
-        out = (actions < 0) | (actions >= self.n_actions)
-        if out.any():
-            i = int(np.flatnonzero(out)[0])
-            raise ExperienceFormatError(
-                f"{where}: actions[{i}] = {actions[i]} is not an action id in "
-                f"0..{self.n_actions - 1} ({', '.join(ACTION_NAMES[: self.n_actions])})"
-            )
+        check_action_ids(actions, self.n_actions, where, "actions")
         self.actions = actions.astype(np.int64)
         self.rewards = self._per_step("rewards", self.rewards, n, allow_nan=False)
         if self.epsilon is not None:

@@ -25,13 +25,13 @@ from typing import Literal
 import numpy as np
 
 from thesis_lib.data.episodes import (
-    ACTION_NAMES,
     FRAME_SHAPE,
     N_ACTIONS,
     Episode,
     ExperienceFormatError,
     ExperienceSet,
     _check_finite,
+    check_action_ids,
 )
 from thesis_lib.files import atomic_dir, atomic_file
 
@@ -266,13 +266,7 @@ def load_2016_layout(
         raise ExperienceFormatError(
             f"{source.where('D_a')}: actions must be integer ids, got dtype {actions.dtype}"
         )
-    out = (actions < 0) | (actions >= n_actions)
-    if out.any():
-        i = int(np.flatnonzero(out)[0])
-        raise ExperienceFormatError(
-            f"{source.where('D_a')}: D_a[{i}] = {actions[i]} is not an action id in "
-            f"0..{n_actions - 1} ({', '.join(ACTION_NAMES[:n_actions])})"
-        )
+    check_action_ids(actions, n_actions, source.where("D_a"), "D_a")
     rewards = source.load("D_r")
     if not np.issubdtype(rewards.dtype, np.floating) and not np.issubdtype(
         rewards.dtype, np.integer
