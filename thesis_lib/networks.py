@@ -16,13 +16,14 @@ from typing import Literal
 import torch
 from torch import nn
 
+from environment.robot.robot import N_ACTIONS
+
 # count_parameters: the one definition lives with the flat vectors it measures
 from thesis_lib.flat_params import parameter_count as count_parameters  # noqa: F401
 
 IMAGE_SHAPE = (1, 64, 64)
 """Every network in the thesis reads one 64x64 grayscale image (channels first)."""
 
-N_ACTIONS = 4
 """Robot actions of Section 6.8: forward, backward, left, right."""
 
 

@@ -14,6 +14,7 @@ import pandas as pd
 import torch
 from torch import nn
 
+from environment.robot.robot import ACTION_NAMES
 from thesis_lib.networks import QNetwork
 
 ARCHITECTURE_COLUMNS = [
@@ -273,7 +274,7 @@ def table_8_5(kit_summary: pd.DataFrame) -> pd.DataFrame:
         columns={c: f"kit {c}" for c in ("mean", "min", "max", "action_count")}
     )
     merged = pd.merge(kit, thesis, on=["episode", "action"], how="outer")
-    order = {name: k for k, name in enumerate(("forward", "backward", "left", "right"))}
+    order = {name: k for k, name in enumerate(ACTION_NAMES)}
     merged = merged.sort_values(
         ["episode", "action"], key=lambda c: c.map(order) if c.name == "action" else c
     )

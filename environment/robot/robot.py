@@ -47,7 +47,12 @@ import numpy as np
 from environment.robot.arena import Arena
 
 ACTIONS = ("forward", "backward", "left", "right")
-"""Section 6.8: the action set, in the index order of ``Discrete(4)``."""
+"""Section 6.8: the action set, in the index order of ``Discrete(4)``; the one definition
+the learners and the datasets use too."""
+ACTION_NAMES = ACTIONS
+"""The same names, under the name :mod:`thesis_lib` uses."""
+N_ACTIONS = len(ACTIONS)
+"""Number of robot actions (4): the Q-network's outputs and the valid action ids."""
 
 DUTY_CYCLES = np.array(
     [(80, 80, -80, -80), (-80, -80, 30, 30), (-80, 80, 80, -80), (80, -80, -80, 80)],

@@ -31,11 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from environment.robot.robot import ACTION_NAMES, N_ACTIONS
+
 FRAME_SHAPE = (64, 64)
 """Frames are 64x64 grayscale (Section 6.7)."""
-N_ACTIONS = 4
-ACTION_NAMES = ("forward", "backward", "left", "right")
-"""Robot actions of Section 6.8, in id order."""
+# The robot actions of Section 6.8, in id order, defined with the robot world.
 
 
 class ExperienceFormatError(ValueError):
