@@ -378,7 +378,6 @@ def evaluate_controller_env(
     cheaply for :class:`~thesis_lib.neuroevolution.ProcessPoolEvaluator`.
     """
     from environment.race.env import PixelRaceEnv
-    from thesis_lib.flat_params import vector_to_model
 
     w = _check_population(weights)[0]
     if not isinstance(cnn, CNNCompressor):

@@ -45,7 +45,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol, Self, runtime_checkable
+from typing import Any, Literal, Protocol, Self
 
 import numpy as np
 import pandas as pd
@@ -225,7 +225,6 @@ class NeuroevolutionHyperparameters:
 # --------------------------------------------------------------------------- evaluators
 
 
-@runtime_checkable
 class Evaluator(Protocol):
     """EVALUATE-FITNESS-PARALLEL: ``(N, D)`` float population -> ``(N,)`` fitness."""
 

@@ -48,7 +48,7 @@ Signals per car (:meth:`RaceBatch.signals`):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -353,7 +353,3 @@ class RaceBatch:
             "arc_length": self._s.copy(),
             "collisions": self.collisions.copy(),
         }
-
-    def with_config(self, **changes) -> RaceConfig:
-        """A copy of this batch's config with fields changed (convenience for callers)."""
-        return replace(self.config, **changes)

@@ -151,12 +151,6 @@ class Arena:
             return True
         return _convex_overlaps_box(corners, isl)
 
-    def is_free(self, x: float, y: float) -> bool:
-        """True if the point lies on the drivable lane."""
-        o, isl = self.outer, self.island
-        inside = o.x0 <= x <= o.x1 and o.y0 <= y <= o.y1
-        return inside and not (isl.x0 < x < isl.x1 and isl.y0 < y < isl.y1)
-
     # ----- track coordinates -------------------------------------------------
     def track_coordinates(self, x, y) -> tuple[np.ndarray, np.ndarray]:
         """Arc length ``s`` along the centreline and distance ``d`` from the island.
