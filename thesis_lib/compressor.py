@@ -59,7 +59,7 @@ import torch.nn.functional as F
 
 from thesis_lib.flat_params import vector_to_model
 from thesis_lib.networks import CNNCompressor
-from thesis_lib.seeding import sub_seed
+from thesis_lib.seeding import sub_seed  # noqa: F401  (importable from here, as before)
 
 N_PARAMETERS = 993
 """Length of one flat CNN parameter vector (Table 7.1)."""
@@ -358,30 +358,35 @@ def run_mutation_sweep(
     """Section 7.6.1: one NEUROEVOLUTION run of the compressor per mutation probability.
 
     Run ``i`` uses ``hyperparameters`` with ``mutation_probability`` set to the
-    i-th value and seed ``sub_seed(seed, i)``. With ``checkpoint_dir`` every
-    run checkpoints each generation to ``cnn_seed<seed>_mutpb<p>.npz`` and
+    i-th value and seed ``sub_seed(seed, i)`` (the pattern of :mod:`thesis_lib.sweep`).
+    With ``checkpoint_dir`` every run checkpoints each generation to ``cnn_seed<seed>_mutpb<p>.npz`` and
     resumes from it when present (so an interrupted sweep continues).
     Returns ``{mutation probability: NeuroevolutionResult}``.
     """
     from thesis_lib.neuroevolution import neuroevolution
+    from thesis_lib.sweep import plan_runs, run_sequentially
 
     objective = CompressorObjective(images)
-    results = {}
-    for index, mutpb in enumerate(mutation_probabilities):
-        hp = hyperparameters.replace(mutation_probability=float(mutpb), seed=sub_seed(seed, index))
-        checkpoint = None
-        if checkpoint_dir is not None:
-            checkpoint = Path(checkpoint_dir) / f"cnn_seed{seed}_mutpb{mutpb:.2f}.npz"
-        results[float(mutpb)] = neuroevolution(
+    runs = plan_runs(
+        hyperparameters,
+        [(float(p), {"mutation_probability": float(p)}) for p in mutation_probabilities],
+        seed,
+        checkpoint_name=lambda mutpb: f"cnn_seed{seed}_mutpb{mutpb:.2f}.npz",
+        description=lambda mutpb: f"mutpb {mutpb:.2f}",
+    )
+    return run_sequentially(
+        runs,
+        lambda run, checkpoint: neuroevolution(
             N_PARAMETERS,
             objective,
-            hp,
+            run.hyperparameters,
             checkpoint_path=checkpoint,
             resume=True,
             progress=progress,
-            description=f"mutpb {mutpb:.2f}",
-        )
-    return results
+            description=run.description,
+        ),
+        checkpoint_dir,
+    )
 
 
 def save_compressor(vector: np.ndarray, path: str | Path) -> Path:

@@ -50,7 +50,6 @@ import copy
 import dataclasses
 import hashlib
 import json
-import multiprocessing
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -60,9 +59,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
-from environment.lifecycle import die_with_parent
 from environment.race.simulator import RaceBatch, RaceConfig
 from thesis_lib.compressor import images_to_tensor, normalise_features
 from thesis_lib.flat_params import model_to_vector, vector_to_model
@@ -70,11 +67,10 @@ from thesis_lib.networks import CNNCompressor, ElmanController
 from thesis_lib.neuroevolution import (
     NeuroevolutionHyperparameters,
     NeuroevolutionResult,
-    checkpoint_progress,
     neuroevolution,
 )
 from thesis_lib.objective import race_fitness
-from thesis_lib.seeding import sub_seed
+from thesis_lib.sweep import plan_runs, run_in_workers, run_sequentially
 
 N_PARAMETERS = ElmanController.parameters_per_controller()
 """Length of one flat RNN controller vector (33, Section 7.3)."""
@@ -587,9 +583,9 @@ def run_configuration_grid(
 ) -> dict[tuple[float, int], NeuroevolutionResult]:
     """Section 7.6.2: one Algorithm 2 run per (mutation probability, tournament size).
 
-    Run ``i`` uses seed ``sub_seed(seed, i)``; with ``checkpoint_dir`` each run
-    checkpoints to ``rnn_seed<seed>_mutpb<p>_tour<t>_<tag>.npz`` and resumes from
-    it. ``<tag>`` fingerprints the frozen CNN's weights and the evaluation
+    Run ``i`` uses seed ``sub_seed(seed, i)`` (:mod:`thesis_lib.sweep`); with
+    ``checkpoint_dir`` each run checkpoints to ``rnn_seed<seed>_mutpb<p>_tour<t>_<tag>.npz``
+    and resumes from it. ``<tag>`` fingerprints the frozen CNN's weights and the evaluation
     config (:func:`evaluation_fingerprint`): a fitness only means something for
     the compressor and races it was measured with, so a run made with another
     CNN (e.g. after re-running notebook 01) starts afresh instead of resuming.
@@ -606,117 +602,67 @@ def run_configuration_grid(
     if int(workers) < 1:
         raise ValueError(f"workers = {workers}: must be >= 1")
     tag = evaluation_fingerprint(cnn, config)
-    plans = []
-    for index, (mutpb, tournament) in enumerate(grid):
-        hp = hyperparameters.replace(
-            mutation_probability=float(mutpb),
-            tournament_size=int(tournament),
-            seed=sub_seed(seed, index),
-        )
-        name = f"rnn_seed{seed}_mutpb{mutpb:.2f}_tour{tournament}_{tag}.npz"
-        plans.append(((float(mutpb), int(tournament)), hp, name))
-    if int(workers) == 1 or len(plans) == 1:
+    runs = plan_runs(
+        hyperparameters,
+        [
+            ((float(m), int(t)), {"mutation_probability": float(m), "tournament_size": int(t)})
+            for m, t in grid
+        ],
+        seed,
+        checkpoint_name=lambda key: f"rnn_seed{seed}_mutpb{key[0]:.2f}_tour{key[1]}_{tag}.npz",
+        description=_describe,
+        label=lambda key: f"{key[0]:.2f}/{key[1]}",
+    )
+    if int(workers) == 1 or len(runs) == 1:
         evaluator = BatchedPolicyEvaluator(cnn, config)
-        return {
-            key: policy_search_neuroevolution(
+        return run_sequentially(
+            runs,
+            lambda run, checkpoint: policy_search_neuroevolution(
                 cnn,
-                hp,
+                run.hyperparameters,
                 config,
                 evaluator=evaluator,
-                checkpoint_path=None if checkpoint_dir is None else Path(checkpoint_dir) / name,
+                checkpoint_path=checkpoint,
                 resume=True,
                 progress=progress,
-                description=_describe(key),
-            )
-            for key, hp, name in plans
-        }
+                description=run.description,
+            ),
+            checkpoint_dir,
+        )
     with contextlib.ExitStack() as stack:
         if checkpoint_dir is None:
             checkpoint_dir = stack.enter_context(tempfile.TemporaryDirectory())
         folder = Path(checkpoint_dir)
         folder.mkdir(parents=True, exist_ok=True)
-        pool = stack.enter_context(
-            WorkerPool(
-                max_workers=min(int(workers), len(plans)),
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=die_with_parent,  # a killed notebook takes its workers with it
-            )
+        run_in_workers(
+            runs,
+            _grid_run,
+            (model_to_vector(cnn), config),
+            folder,
+            workers,
+            progress,
+            "configuration grid",
         )
-        vector = model_to_vector(cnn)
-        futures = [
-            pool.submit(_grid_run, vector, hp, config, str(folder / name), _describe(key))
-            for key, hp, name in plans
-        ]
-        try:
-            _watch_grid(futures, [folder / name for _, _, name in plans], plans, progress)
-            for future in futures:
-                future.result()  # re-raises a worker's error (or BrokenProcessPool)
-        except BaseException:
-            # An interrupted kernel or a failed run: stop the other runs now instead
-            # of waiting for them (their checkpoints let a re-run resume).
-            pool.terminate_workers()
-            raise
-        pool.shutdown()
         # The finished runs, read back from their checkpoints (no evaluation happens).
-        return {
-            key: policy_search_neuroevolution(
+        return run_sequentially(
+            runs,
+            lambda run, checkpoint: policy_search_neuroevolution(
                 cnn,
-                hp,
+                run.hyperparameters,
                 config,
                 evaluator=_no_evaluation,
-                checkpoint_path=folder / name,
+                checkpoint_path=checkpoint,
                 resume=True,
-            )
-            for key, hp, name in plans
-        }
-
-
-def _watch_grid(futures, checkpoints, plans, progress: bool, poll_s: float = 5.0) -> None:
-    """Wait for the grid's workers; with ``progress``, one bar over all their generations.
-
-    The bar is read from the runs' checkpoints (``checkpoint_progress``), so it
-    shows in this process (a notebook's output) what the workers are doing.
-    """
-    total = sum(hp.generations for _, hp, _ in plans)
-    with tqdm(total=total, desc="configuration grid", disable=not progress) as bar:
-        pending = set(futures)
-        while pending:
-            done, pending = concurrent.futures.wait(
-                pending, timeout=poll_s, return_when=concurrent.futures.FIRST_EXCEPTION
-            )
-            if any(f.exception() is not None for f in done):
-                return  # the caller's future.result() raises it
-            seen = [checkpoint_progress(c) for c in checkpoints]
-            bar.n = sum(min(s[0], hp.generations) for s, (_, hp, _) in zip(seen, plans) if s)
-            bar.set_postfix_str(
-                "  ".join(
-                    f"{key[0]:.2f}/{key[1]}: gen {s[0]} max {s[1].get('max', float('nan')):.1f}"
-                    for s, (key, _, _) in zip(seen, plans)
-                    if s
-                )
-            )
-            bar.refresh()
-
-
-class WorkerPool(concurrent.futures.ProcessPoolExecutor):
-    """A process pool that can also stop its workers now (Python 3.14 adds this to the
-    standard executor as ``terminate_workers``; 3.11's can only wait for them)."""
-
-    def terminate_workers(self) -> None:
-        """Cancel what has not started and terminate the running workers."""
-        processes = list((self._processes or {}).values())
-        self.shutdown(wait=False, cancel_futures=True)
-        for process in processes:
-            process.terminate()
-        for process in processes:
-            process.join(timeout=5)
+            ),
+            folder,
+        )
 
 
 def _describe(key: tuple[float, int]) -> str:
     return f"mutpb {key[0]:.2f} tournament {key[1]}"
 
 
-def _grid_run(vector, hp, config, checkpoint, description) -> None:
+def _grid_run(vector, config, hp, checkpoint, description) -> None:
     """One configuration of :func:`run_configuration_grid` in a worker process (no bar of
     its own: the parent's bar shows every run)."""
     cnn = vector_to_model(vector, CNNCompressor())

@@ -1,0 +1,167 @@
+"""One GA run per setting: the sweeps of Sections 7.6.1 and 7.6.2.
+
+Notebook 01 runs NEUROEVOLUTION once per mutation probability
+(:func:`thesis_lib.compressor.run_mutation_sweep`); notebook 02 once per
+(mutation probability, tournament size) (:func:`thesis_lib.controller.run_configuration_grid`).
+Both are the same pattern, kept here:
+
+* :func:`plan_runs` -- one :class:`SweepRun` per setting: the hyperparameters with
+  the setting applied, a seed derived from the sweep's seed and the run's index
+  (``sub_seed(seed, index)``, so every run is reproducible on its own), and a
+  checkpoint file name;
+* :func:`run_sequentially` -- the runs one after another, each resuming from its
+  checkpoint;
+* :func:`run_in_workers` -- the runs side by side in spawned worker processes
+  (:class:`WorkerPool`), each writing its checkpoint, with one progress bar read
+  from those checkpoints in this process.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+from collections.abc import Callable, Hashable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from environment.lifecycle import die_with_parent
+from thesis_lib.neuroevolution import NeuroevolutionHyperparameters, checkpoint_progress
+from thesis_lib.seeding import sub_seed
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """One run of a sweep."""
+
+    key: Hashable
+    """The setting, as the sweep's result is indexed (e.g. ``0.2`` or ``(0.2, 10)``)."""
+    hyperparameters: NeuroevolutionHyperparameters
+    """The sweep's hyperparameters with this setting and this run's seed."""
+    checkpoint_name: str
+    """File name of the run's checkpoint inside the sweep's checkpoint folder."""
+    description: str
+    """What the run's progress bar says (e.g. ``"mutpb 0.20"``)."""
+    label: str
+    """Its short name in a bar over all runs (e.g. ``"0.20/10"``)."""
+
+
+def plan_runs(
+    hyperparameters: NeuroevolutionHyperparameters,
+    settings: Sequence[tuple[Hashable, Mapping[str, Any]]],
+    seed: int,
+    checkpoint_name: Callable[[Hashable], str],
+    description: Callable[[Hashable], str],
+    label: Callable[[Hashable], str] = str,
+) -> list[SweepRun]:
+    """One :class:`SweepRun` per ``(key, hyperparameter changes)``; run ``i`` gets seed
+    ``sub_seed(seed, i)``."""
+    return [
+        SweepRun(
+            key,
+            hyperparameters.replace(**changes, seed=sub_seed(seed, index)),
+            checkpoint_name(key),
+            description(key),
+            label(key),
+        )
+        for index, (key, changes) in enumerate(settings)
+    ]
+
+
+def run_sequentially(
+    runs: Sequence[SweepRun],
+    run_one: Callable[[SweepRun, Path | None], Any],
+    checkpoint_dir: str | Path | None,
+) -> dict[Hashable, Any]:
+    """``{run.key: run_one(run, checkpoint path or None)}``, one run after another."""
+    return {
+        run.key: run_one(
+            run, None if checkpoint_dir is None else Path(checkpoint_dir) / run.checkpoint_name
+        )
+        for run in runs
+    }
+
+
+class WorkerPool(concurrent.futures.ProcessPoolExecutor):
+    """A process pool that can also stop its workers now (Python 3.14 adds this to the
+    standard executor as ``terminate_workers``; 3.11's can only wait for them)."""
+
+    def terminate_workers(self) -> None:
+        """Cancel what has not started and terminate the running workers."""
+        processes = list((self._processes or {}).values())
+        self.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join(timeout=5)
+
+
+def run_in_workers(
+    runs: Sequence[SweepRun],
+    worker: Callable[..., None],
+    worker_args: Sequence[Any],
+    folder: Path,
+    workers: int,
+    progress: bool,
+    bar_description: str,
+) -> None:
+    """Run ``worker(*worker_args, run.hyperparameters, checkpoint, run.description)`` for
+    every run in ``workers`` spawned processes; returns when all have finished.
+
+    Each worker writes its run's checkpoint into ``folder``; read the results back
+    from there. A worker's error (or ``BrokenProcessPool``) is raised here, and an
+    error or an interrupt stops the other runs at once (their checkpoints let a
+    re-run resume)."""
+    with WorkerPool(
+        max_workers=min(int(workers), len(runs)),
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=die_with_parent,  # a killed notebook takes its workers with it
+    ) as pool:
+        futures = [
+            pool.submit(
+                worker,
+                *worker_args,
+                run.hyperparameters,
+                str(folder / run.checkpoint_name),
+                run.description,
+            )
+            for run in runs
+        ]
+        try:
+            _watch(futures, folder, runs, progress, bar_description)
+            for future in futures:
+                future.result()  # re-raises a worker's error (or BrokenProcessPool)
+        except BaseException:
+            pool.terminate_workers()
+            raise
+        pool.shutdown()
+
+
+def _watch(futures, folder: Path, runs, progress: bool, description: str, poll_s: float = 5.0):
+    """Wait for the workers; with ``progress``, one bar over all their generations.
+
+    The bar is read from the runs' checkpoints (``checkpoint_progress``), so it
+    shows in this process (a notebook's output) what the workers are doing.
+    """
+    checkpoints = [folder / run.checkpoint_name for run in runs]
+    generations = [run.hyperparameters.generations for run in runs]
+    with tqdm(total=sum(generations), desc=description, disable=not progress) as bar:
+        pending = set(futures)
+        while pending:
+            done, pending = concurrent.futures.wait(
+                pending, timeout=poll_s, return_when=concurrent.futures.FIRST_EXCEPTION
+            )
+            if any(f.exception() is not None for f in done):
+                return  # the caller's future.result() raises it
+            seen = [checkpoint_progress(c) for c in checkpoints]
+            bar.n = sum(min(s[0], g) for s, g in zip(seen, generations) if s)
+            bar.set_postfix_str(
+                "  ".join(
+                    f"{run.label}: gen {s[0]} max {s[1].get('max', float('nan')):.1f}"
+                    for s, run in zip(seen, runs)
+                    if s
+                )
+            )
+            bar.refresh()
