@@ -3,7 +3,8 @@
 Importing this package is cheap; the pieces live in submodules:
 
 * :mod:`environment.race.tracks` -- tracks as data, the two mirror tracks (Section 5.2);
-* :mod:`environment.race.render` -- the batched driver's-view camera (Figure 5.1);
+* :mod:`environment.race.render` -- the batched driver's-view camera (Figure 5.1),
+  drawing from the baked textures of :mod:`environment.race.textures`;
 * :mod:`environment.race.simulator` -- ``RaceBatch`` (batched physics, race
   signals, the measurements the Section 7.5 objective is made of);
 * :mod:`environment.race.reward` -- the envs' documented default reward;
