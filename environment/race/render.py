@@ -78,8 +78,62 @@ class CameraConfig:
 # --------------------------------------------------------------------------- camera rays
 
 
+@dataclass(frozen=True, eq=False)
+class CameraGeometry:
+    """What a ``size x size`` view of a :class:`CameraConfig` sees, per pixel and column."""
+
+    f: float
+    """Focal length in pixels."""
+    cy: float
+    """Row of the horizon (pixels from the top)."""
+    ground_rows: np.ndarray
+    """Indices of the rows below the horizon (they see the ground)."""
+    fwd: np.ndarray
+    """(ground rows, size) forward offset in metres of the ground point a pixel sees."""
+    left: np.ndarray
+    """(ground rows, size) leftward offset in metres of that ground point."""
+    level: np.ndarray
+    """(ground rows, size) mip level matching each ground pixel's footprint."""
+    sky_rows: np.ndarray
+    """Indices of the rows at or above the horizon."""
+    pano_row: np.ndarray
+    """Panorama row of each sky row."""
+    alpha: np.ndarray
+    """(size,) azimuth of each column relative to the heading (left positive)."""
+    ray: np.ndarray
+    """(size, 2) unit ray of each column in the car's frame (forward, left)."""
+    cos_alpha: np.ndarray
+    """(size,) cosine of ``alpha`` (ray length to forward depth)."""
+
+
+@dataclass(frozen=True, eq=False)
+class ViewGeometry(CameraGeometry):
+    """A :class:`CameraGeometry` with the per-renderer constants a frame uses (torch side)."""
+
+    basis: torch.Tensor
+    """(3, K) texel-space basis of the ground pixels' offsets."""
+    scale: np.ndarray
+    """(K,) texels per metre at each ground pixel's mip level."""
+    level_flat: np.ndarray
+    """(K,) mip level of each ground pixel, flattened."""
+    row_width: torch.Tensor
+    """(K,) texel row width of each ground pixel's mip level."""
+    pano_row_t: torch.Tensor
+    alpha_t: torch.Tensor
+    ray_t: torch.Tensor
+    cos_t: torch.Tensor
+    rows_i16: torch.Tensor
+    """(1, size, 1) row indices."""
+    bottom_k: float
+    """Wall foot: its row is ``cy + bottom_k / depth``."""
+    top_k: float
+    """Wall top: its row is ``cy - top_k / depth``."""
+    band_k: float
+    """Top of the wall's lower band: its row is ``cy - band_k / depth``."""
+
+
 @cache
-def _camera_geometry(size: int, camera: CameraConfig):
+def _camera_geometry(size: int, camera: CameraConfig) -> CameraGeometry:
     """Per-pixel ground offsets, mip levels and per-column ray directions of a size x size view."""
     f = (size / 2) / math.tan(math.radians(camera.fov_deg) / 2)
     cy = camera.horizon * size
@@ -99,19 +153,19 @@ def _camera_geometry(size: int, camera: CameraConfig):
     pano_row = np.clip(np.floor(elev / PANORAMA_TOP_DEG * PANORAMA_ROWS), 0, PANORAMA_ROWS - 1)
     alpha = -np.arctan(cols)  # azimuth of a column relative to heading (left positive)
     ray = np.stack([np.ones_like(cols), -cols], axis=1) / np.sqrt(1 + cols**2)[:, None]
-    return {
-        "f": f,
-        "cy": cy,
-        "ground_rows": ground_rows,
-        "fwd": fwd,
-        "left": left,
-        "level": np.repeat(level[:, None], size, axis=1).astype(np.int64),
-        "sky_rows": sky_rows,
-        "pano_row": pano_row.astype(np.int64),
-        "alpha": alpha,
-        "ray": ray,
-        "cos_alpha": 1 / np.sqrt(1 + cols**2),
-    }
+    return CameraGeometry(
+        f=f,
+        cy=cy,
+        ground_rows=ground_rows,
+        fwd=fwd,
+        left=left,
+        level=np.repeat(level[:, None], size, axis=1).astype(np.int64),
+        sky_rows=sky_rows,
+        pano_row=pano_row.astype(np.int64),
+        alpha=alpha,
+        ray=ray,
+        cos_alpha=1 / np.sqrt(1 + cols**2),
+    )
 
 
 # --------------------------------------------------------------------------- renderer
@@ -190,42 +244,39 @@ class Renderer:
         self._pano_rgb = torch.from_numpy(pano.reshape(-1, 3))
         self._pano_luma = torch.from_numpy(luminance(pano).ravel())
 
-    def _geometry(self, size: int):
+    def _geometry(self, size: int) -> ViewGeometry:
         if size not in self._geometry_cache:
             g = _camera_geometry(size, self.camera)
-            level = g["level"].ravel()
+            level = g.level.ravel()
             scale = 1.0 / (TEXEL * 2.0**level)
             hw = np.array(self.level_shapes)[level]  # (K, 2) = (h, w)
-            basis = np.stack([scale, g["fwd"].ravel() * scale, g["left"].ravel() * scale])
+            basis = np.stack([scale, g.fwd.ravel() * scale, g.left.ravel() * scale])
             cam = self.camera
-            f, cy = g["f"], g["cy"]
-            self._geometry_cache[size] = dict(
-                g,
+            f, cy = g.f, g.cy
+            self._geometry_cache[size] = ViewGeometry(
+                **{**vars(g), "cy": float(cy)},
                 basis=torch.from_numpy(basis).to(self._index_dtype),  # (3, K)
                 scale=scale,
                 level_flat=level,
                 row_width=torch.from_numpy(hw[:, 1].astype(np.float64)).to(self._index_dtype),
-                pano_row_t=torch.from_numpy(g["pano_row"]),
-                alpha_t=torch.from_numpy(g["alpha"]).float(),
-                ray_t=torch.from_numpy(g["ray"]).float(),
-                cos_t=torch.from_numpy(g["cos_alpha"]).float(),
+                pano_row_t=torch.from_numpy(g.pano_row),
+                alpha_t=torch.from_numpy(g.alpha).float(),
+                ray_t=torch.from_numpy(g.ray).float(),
+                cos_t=torch.from_numpy(g.cos_alpha).float(),
                 rows_i16=torch.arange(size, dtype=torch.int16)[None, :, None],
                 bottom_k=float(cam.height * f),
                 top_k=float((cam.wall_height - cam.height) * f),
                 band_k=float((cam.wall_height - 0.3 - cam.height) * f),
-                cy=float(cy),
             )
         return self._geometry_cache[size]
 
     def _pixel_limits(self, tix: np.ndarray, g) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, K) highest texel x and y and texel offset per pixel (cached per track assignment)."""
-        key = ("limits", tix.tobytes(), len(g["ground_rows"]), g["fwd"].shape[1])
+        key = ("limits", tix.tobytes(), len(g.ground_rows), g.fwd.shape[1])
         hit = self._geometry_cache.get(key)
         if hit is None:
-            lim = self._level_max[tix][:, g["level_flat"]]  # (N, K, 2)
-            offset = (tix * self._track_stride)[:, None] + self._level_offset[g["level_flat"]][
-                None, :
-            ]
+            lim = self._level_max[tix][:, g.level_flat]  # (N, K, 2)
+            offset = (tix * self._track_stride)[:, None] + self._level_offset[g.level_flat][None, :]
             hit = (
                 torch.from_numpy(lim[..., 0].copy()).to(self._index_dtype),
                 torch.from_numpy(lim[..., 1].copy()).to(self._index_dtype),
@@ -290,40 +341,40 @@ class Renderer:
         # Ground: texel coordinates of every pixel are a (N, 3) @ (3, K) product.
         ax = torch.from_numpy(np.stack([rel[:, 0], c, -sn], axis=1)).to(self._index_dtype)
         ay = torch.from_numpy(np.stack([rel[:, 1], sn, c], axis=1)).to(self._index_dtype)
-        tx = ax @ g["basis"]
-        ty = ay @ g["basis"]
+        tx = ax @ g.basis
+        ty = ay @ g.basis
         xmax, ymax, offset = self._pixel_limits(tix, g)
         tx = torch.clamp(tx, self._zero, xmax).floor_()
         ty = torch.clamp(ty, self._zero, ymax).floor_()
-        index = ty.mul_(g["row_width"]).add_(tx).add_(offset).long()
+        index = ty.mul_(g.row_width).add_(tx).add_(offset).long()
         ground = texels[index]  # (N, K[, 3])
 
         # Sky: panorama column from world azimuth, row from elevation.
         heading = torch.from_numpy(pose[:, 2]).float()[:, None]
-        phi = torch.remainder(heading + g["alpha_t"][None, :], 2 * math.pi)
+        phi = torch.remainder(heading + g.alpha_t[None, :], 2 * math.pi)
         pcol = torch.clamp((phi * (PANORAMA_WIDTH / (2 * math.pi))).long(), 0, PANORAMA_WIDTH - 1)
         pano_index = (
             torch.from_numpy(tix)[:, None, None] * (PANORAMA_ROWS * PANORAMA_WIDTH)
-            + g["pano_row_t"][None, :, None] * PANORAMA_WIDTH
+            + g.pano_row_t[None, :, None] * PANORAMA_WIDTH
             + pcol[:, None, :]
         )
         sky = (self._pano_rgb if rgb else self._pano_luma)[pano_index]  # (N, R_sky, s[, 3])
-        n_ground = len(g["ground_rows"])
+        n_ground = len(g.ground_rows)
         frame = torch.cat([sky, ground.reshape((n, n_ground, s) + ch)], dim=1)
 
         # Walls: the rows each column's wall covers, from the marched hit distance.
         t_hit, arc = self._march(rel, c, sn, tix, g)
-        depth = t_hit * g["cos_t"][None, :]  # forward depth (N, s)
+        depth = t_hit * g.cos_t[None, :]  # forward depth (N, s)
         inv = 1.0 / depth
-        cy = g["cy"]
+        cy = g.cy
 
         def first_row(v):  # first pixel row whose centre lies at or below image height v
             return torch.clamp(torch.ceil(v - 0.5), 0, s).to(torch.int16)[:, None, :]
 
-        r_top = first_row(cy - g["top_k"] * inv)
-        r_band = first_row(cy - g["band_k"] * inv)
-        r_bottom = first_row(cy + g["bottom_k"] * inv)
-        rows = g["rows_i16"]
+        r_top = first_row(cy - g.top_k * inv)
+        r_band = first_row(cy - g.band_k * inv)
+        r_bottom = first_row(cy + g.bottom_k * inv)
+        rows = g.rows_i16
         is_wall = (rows >= r_top) & (rows < r_bottom)
         in_band = rows < r_band
         shade = torch.clamp(1.0 - depth / 250.0, 0.55, 1.0)
@@ -351,7 +402,7 @@ class Renderer:
         within about a pixel's footprint.
         """
         cam = self.camera
-        ray = g["ray"]  # (s, 2) car frame (forward, left)
+        ray = g.ray  # (s, 2) car frame (forward, left)
         fny, fnx = self.field_shape
         inv = 1.0 / FIELD
         dx = torch.from_numpy(
