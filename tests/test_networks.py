@@ -130,6 +130,36 @@ def test_q_all_matches_per_action_forward_and_dropout_switch():
         QNetwork(wiring="keras")
 
 
+def _q_with_dense_values(net, states, actions):
+    """Q, Dense 256's output and what enters Dense 1, seen through forward hooks."""
+    seen = {}
+    net.dense1.register_forward_hook(lambda m, i, o: seen.__setitem__("dense256", o))
+    net.dense2.register_forward_pre_hook(lambda m, i: seen.__setitem__("hidden", i[0]))
+    with torch.no_grad():
+        q = net(states, actions)
+    return q, seen["dense256"], seen["hidden"]
+
+
+@pytest.mark.parametrize("dropout_off", ["eval", "zero"])
+def test_published_wiring_feeds_dense_256_raw_output_to_the_last_layer(dropout_off):
+    """What the wiring does: with dropout off, the values entering Dense 1 are Dense 256's
+    raw output, negative entries included (published); the thesis wiring clips them at 0."""
+    torch.manual_seed(3)
+    states = torch.randn(5, 1, 64, 64)
+    actions = torch.tensor([0, 1, 2, 3, 1])
+    for wiring in ("published", "thesis"):
+        net = QNetwork(dropout=0.0 if dropout_off == "zero" else 0.25, wiring=wiring)
+        net.train(dropout_off == "zero")
+        q, raw, hidden = _q_with_dense_values(net, states, actions)
+        assert (raw < 0).any() and (raw > 0).any()
+        if wiring == "published":
+            assert torch.equal(hidden, raw)
+        else:
+            assert torch.equal(hidden, torch.relu(raw)) and not (hidden < 0).any()
+        with torch.no_grad():
+            torch.testing.assert_close(q, net.dense2(hidden).squeeze(-1), rtol=0, atol=0)
+
+
 def test_published_wiring_is_linear_in_the_hidden_layer():
     assert isinstance(QNetwork(wiring="published").hidden_activation, torch.nn.Identity)
     assert isinstance(QNetwork().hidden_activation, torch.nn.ReLU)
