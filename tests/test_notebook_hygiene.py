@@ -39,3 +39,35 @@ def test_notebook_is_clean(path):
         assert f"{name} =" in source, f"{path.name}: parameters cell lacks {name!r}"
     assert nb["metadata"]["kernelspec"]["name"] == "python3"
     assert nb["metadata"]["language_info"]["name"] == "python"
+
+
+def test_notebooks_are_the_registry_chapters_numbered_in_reading_order():
+    from thesis_lib.registry import REGISTRY
+
+    names = [p.name for p in NOTEBOOKS]
+    assert {p.parent for p in NOTEBOOKS} == {REPO / "notebooks"}, "a notebook outside notebooks/"
+    numbers = [name.split("_", 1)[0] for name in names]
+    assert numbers == [f"{k:02d}" for k in range(len(names))], (
+        f"notebooks must be numbered 00, 01, ... without gaps or repeats; got {names}"
+    )
+    made_by = {entry.notebook for entry in REGISTRY.values()}
+    assert made_by <= set(names), (
+        f"the registry names notebooks that do not exist: {made_by - set(names)}"
+    )
+    without_items = [n for n in names if n not in made_by]
+    assert not without_items, f"notebooks that make no thesis table or figure: {without_items}"
+
+
+def test_every_notebook_on_disk_is_tracked_by_git():
+    listed = subprocess.run(
+        ["git", "ls-files", "notebooks/*.ipynb"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if listed.returncode != 0:
+        pytest.skip(f"not a git checkout: {listed.stderr.strip()}")
+    tracked = {REPO / p for p in listed.stdout.split()}
+    untracked = [p.name for p in NOTEBOOKS if p not in tracked]
+    assert not untracked, f"notebooks not committed (a fresh clone would lack them): {untracked}"
