@@ -220,6 +220,8 @@ def test_the_old_make_experience_command_points_to_the_new_one():
 
 def test_a_killed_fit_worker_is_reported_and_the_other_workers_stop(tmp_path):
     import multiprocessing
+    import os
+    import signal
     import time
     from concurrent.futures.process import BrokenProcessPool
 
@@ -233,16 +235,22 @@ def test_a_killed_fit_worker_is_reported_and_the_other_workers_stop(tmp_path):
     long = preset("comparison", iterations=100_000, device="cpu", seed=3)
     jobs = [folder.fit_job(f"long_{i}", 0, long) for i in range(2)]
     start = time.monotonic()
+    progress = Path(jobs[0].folder) / "progress.json"
+    before = {p.pid for p in multiprocessing.active_children()}
+
+    def fit_workers() -> list:
+        return [p for p in multiprocessing.active_children() if p.pid not in before]
+
     broken = pytest.raises(BrokenProcessPool)
     with broken, FitRunner(workers=2, progress=False) as runner:
         futures = [runner.submit(job) for job in jobs]
-        while not (Path(jobs[0].folder) / "progress.json").exists():
+        while not progress.exists():
             assert time.monotonic() - start < 120, "the worker never started"
             time.sleep(0.2)
-        multiprocessing.active_children()[0].kill()
+        os.kill(json.loads(progress.read_text())["pid"], signal.SIGKILL)
         runner.result(futures[0], poll_s=0.2)
     assert time.monotonic() - start < 180
     deadline = time.monotonic() + 10
-    while multiprocessing.active_children() and time.monotonic() < deadline:
+    while fit_workers() and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not multiprocessing.active_children(), "a fit worker outlived the failed run"
+    assert not fit_workers(), "a fit worker outlived the failed run"

@@ -1,7 +1,7 @@
 """Chapter 8's experiment: its budgets, its runs, and the rules its verdicts use.
 
 * :data:`BUDGETS` -- the quick and thesis budgets of notebook 03 and of
-  ``python -m thesis_lib.chapter8 make-experience`` (one place for both).
+  ``python -m thesis_lib.chapter8 make-experience`` (kept in ``thesis_lib.budgets``).
 * :func:`experiment_config` -- the online loop of Algorithm 3 for a budget
   (:class:`thesis_lib.rcnfq_online.OnlineConfig`).
 * :func:`side_fits` -- the comparison fits of Section 8.3.2 and 8.4 that run
@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from thesis_lib.budgets import RCNFQ, knobs
 from thesis_lib.data.experience import write_experience
 from thesis_lib.rcnfq import FitHistory, preset
 from thesis_lib.rcnfq_online import OnlineConfig, OnlineRun, SideFit, run_online
@@ -36,33 +37,8 @@ from thesis_lib.rcnfq_online import OnlineConfig, OnlineRun, SideFit, run_online
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO_ROOT / "data" / "experience_tuples"
 
-BUDGETS: dict[str, dict[str, Any]] = {
-    "quick": {
-        "episode_length": 250,
-        "iteration_scale": 0.02,
-        "sweep_iterations": 12,
-        "sweep_every": 4,
-        "subset_steps": 150,
-        "no_dropout_iterations": 150,
-        "no_dropout_every": 50,
-        "random_episodes": 2,
-    },
-    "thesis": {
-        "episode_length": 5000,
-        "iteration_scale": 1.0,
-        "sweep_iterations": 1000,
-        "sweep_every": 200,
-        "subset_steps": None,
-        "no_dropout_iterations": 1000,
-        "no_dropout_every": 200,
-        "random_episodes": 3,
-    },
-}
-"""Per budget: steps per episode; the iteration scale of the loop's fits (1 = the
-thesis's 1000, 1650 and 1650); the Figure 8.2 sweep's and Figure 8.7's iterations
-and target period (the thesis gives neither length; 1000 and 200 are batch 1's,
-this kit's choice); ``subset_steps``, the steps of episode 2 these side fits use
-(None: all); and how many ε = 1 episodes measure the random policy for Table 8.4."""
+BUDGETS = RCNFQ
+"""Notebook 03's and make-experience's budgets (:data:`thesis_lib.budgets.RCNFQ`)."""
 
 SWEEP_LEARNING_RATES = (1e-3, 2.5e-4, 1e-4, 2.5e-5)
 """Table 8.3's learning rates."""
@@ -70,9 +46,7 @@ SWEEP_LEARNING_RATES = (1e-3, 2.5e-4, 1e-4, 2.5e-5)
 
 def budget_settings(budget: str, iteration_scale: float | None = None) -> dict[str, Any]:
     """:data:`BUDGETS` ``[budget]``; ``iteration_scale`` scales the thesis's iterations."""
-    if budget not in BUDGETS:
-        raise ValueError(f"unknown budget {budget!r}; use one of {sorted(BUDGETS)}")
-    settings = dict(BUDGETS[budget])
+    settings = knobs(BUDGETS, budget)
     if iteration_scale is not None:
         thesis = BUDGETS["thesis"]
         settings["iteration_scale"] = iteration_scale

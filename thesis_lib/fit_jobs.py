@@ -16,6 +16,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import json
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +28,7 @@ from tqdm.auto import tqdm
 from thesis_lib.data.experience import Episode, ExperienceSet, load_experience
 from thesis_lib.files import atomic_write_bytes
 from thesis_lib.rcnfq import FitHistory, FittedQ, RCNFQHyperparameters
-from thesis_lib.worker_pool import spawn_pool, stop_pool
+from thesis_lib.worker_pool import WorkerPool
 
 
 @dataclass(frozen=True)
@@ -94,7 +95,8 @@ def run_fit_job(job: FitJob, progress: bool = False) -> FitHistory:
 
 
 class _ProgressFile:
-    """Writes a fit's iteration count and last losses for the parent's progress bar."""
+    """Writes a fit's iteration count, last validation loss and process id for the parent's
+    progress bar (and for a user who wants to know which worker runs which fit)."""
 
     def __init__(self, path: Path, every: int = 10) -> None:
         self.path, self.every = path, every
@@ -103,7 +105,11 @@ class _ProgressFile:
         if iteration % self.every == 0:
             _write_json(
                 self.path,
-                {"iterations": history.iterations_done, "val": history.validation_loss[-1]},
+                {
+                    "iterations": history.iterations_done,
+                    "val": history.validation_loss[-1],
+                    "pid": os.getpid(),  # which process runs the fit
+                },
             )
 
 
@@ -118,13 +124,13 @@ class FitRunner:
             raise ValueError(f"workers = {workers}: must be >= 1")
         self.workers = int(workers)
         self.progress = progress
-        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
+        self._pool: WorkerPool | None = None
         self._jobs: dict[concurrent.futures.Future, FitJob] = {}
         self._bar: Any = None
 
     def __enter__(self) -> Self:
         if self.workers > 1:
-            self._pool = spawn_pool(self.workers)
+            self._pool = WorkerPool(self.workers)
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -133,7 +139,7 @@ class FitRunner:
         if self._pool is None:
             return
         if exc_type is not None:
-            stop_pool(self._pool)  # stop the other fits now; their checkpoints let a rerun resume
+            self._pool.terminate_workers()  # stop the other fits now; a rerun resumes them
         else:
             self._pool.shutdown()
 

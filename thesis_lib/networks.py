@@ -17,12 +17,15 @@ from typing import Literal
 import torch
 from torch import nn
 
+from environment.robot.robot import N_ACTIONS
 from thesis_lib.dropout import FastDropout
+
+# count_parameters: the one definition lives with the flat vectors it measures
+from thesis_lib.flat_params import parameter_count as count_parameters  # noqa: F401
 
 IMAGE_SHAPE = (1, 64, 64)
 """Every network in the thesis reads one 64x64 grayscale image (channels first)."""
 
-N_ACTIONS = 4
 """Robot actions of Section 6.8: forward, backward, left, right."""
 
 
@@ -293,8 +296,3 @@ def preprocess_frames(frames: torch.Tensor) -> torch.Tensor:
     if frames.dim() == 3:
         frames = frames.unsqueeze(1)
     return (frames.float() - 128.0) / 128.0
-
-
-def count_parameters(model: nn.Module) -> int:
-    """Number of scalar parameters, trainable or not."""
-    return sum(p.numel() for p in model.parameters())

@@ -86,9 +86,10 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from thesis_lib.data.experience import ACTION_NAMES, Transitions
+from environment.robot.robot import ACTION_NAMES, N_ACTIONS
+from thesis_lib.data.episodes import Transitions
 from thesis_lib.files import atomic_write_bytes
-from thesis_lib.networks import N_ACTIONS, QNetwork, preprocess_frames
+from thesis_lib.networks import QNetwork, preprocess_frames
 from thesis_lib.seeding import seed_everything
 
 CHECKPOINT_NAME = "rcnfq_fit.pt"

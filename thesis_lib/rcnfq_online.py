@@ -303,18 +303,11 @@ class ZmqTransport:
         return first.s_prime
 
     def step(self, action: int) -> tuple[np.ndarray, float, dict[str, Any]]:
-        from environment.robot.link import RobotProtocolError
-
-        self.link.send_action(int(action))
-        step = self.link.next_step(self.config.step_timeout)
-        if step.action != action:
-            raise RobotProtocolError(
-                f"robot reports action {step.action} at step {step.info['t']}; sent {action}"
-            )
+        step = self.link.act(int(action), self.config.step_timeout)
         return step.s_prime, float(step.reward), step.info["robot"]
 
     def end_episode(self) -> None:
-        if self.link is not None and self.link._awaiting_reply:
+        if self.link is not None and self.link.awaiting_reply:
             self.link.send_stop()
         if self.robot is not None:
             try:

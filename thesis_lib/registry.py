@@ -91,7 +91,7 @@ _ITEMS = [
                 "best_generation": 8,
                 "note": "collapsed to a max of 78.7 at generation 23",
             },
-            "mutpb=0.02,tournament=10": {"note": "slightly lower max than 0.02/2"},
+            "mutpb=0.02,tournament=10": {"note": "slightly below 0.02/2"},
             "all": {"first_generation_above_250": "<= 10"},
         },
     ),
@@ -194,3 +194,45 @@ def item(key: str) -> Item:
 def items_for(notebook: str) -> list[Item]:
     """The items a notebook is responsible for, in thesis order."""
     return [i for i in _ITEMS if i.notebook == notebook]
+
+
+def thesis_q_frame():
+    """Table 8.5's thesis numbers as a long ``pandas.DataFrame`` (episode, action, mean,
+    min, max, action_count); NaN where the thesis prints "-" (no greedy action)."""
+    import numpy as np
+    import pandas as pd
+
+    values = item("Table 8.5").thesis_values
+    rows = []
+    for episode, counts in values["action_count"].items():
+        for a, name in enumerate(values["actions"]):
+            has_q = episode in values["mean_q"]
+            rows.append(
+                {
+                    "episode": episode,
+                    "action": name,
+                    "mean": values["mean_q"][episode][a] if has_q else np.nan,
+                    "min": values["min_q"][episode][a] if has_q else np.nan,
+                    "max": values["max_q"][episode][a] if has_q else np.nan,
+                    "action_count": counts[a],
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def figure_7_4_thesis_rows() -> dict[tuple[float, int], tuple[str, str, str]]:
+    """Section 7.6.2 per (mutation probability, tournament size), as a comparison table
+    prints it: (best fitness, generation of the best, note); ``"-"`` where the thesis
+    gives no generation, and the note in place of a best it gives no number for."""
+    rows = {}
+    for name, values in item("Figure 7.4").thesis_values.items():
+        if not name.startswith("mutpb="):
+            continue
+        mutpb, tournament = (part.split("=")[1] for part in name.split(","))
+        note = values.get("note", "")
+        if "fitness_at_generation_10" in values:
+            note = f"{values['fitness_at_generation_10']} by generation 10"
+        best = str(values["best"]) if "best" in values else note
+        generation = str(values["best_generation"]) if "best_generation" in values else "-"
+        rows[(float(mutpb), int(tournament))] = (best, generation, note if "best" in values else "")
+    return rows

@@ -3,15 +3,17 @@
 Importing this package is cheap; the pieces live in submodules:
 
 * :mod:`environment.race.tracks` -- tracks as data, the two mirror tracks (Section 5.2);
-* :mod:`environment.race.render` -- the batched driver's-view camera (Figure 5.1);
+* :mod:`environment.race.render` -- the batched driver's-view camera (Figure 5.1),
+  drawing from the baked textures of :mod:`environment.race.textures`;
 * :mod:`environment.race.simulator` -- ``RaceBatch`` (batched physics, race
-  signals) and ``race_fitness`` (Section 7.5);
+  signals, the measurements the Section 7.5 objective is made of);
+* :mod:`environment.race.reward` -- the envs' documented default reward;
 * :mod:`environment.race.env` / :mod:`environment.race.vector` -- ``PixelRace-v0``
   as a Gymnasium env and vector env;
 * :mod:`environment.race.driver` -- the built-in pure-pursuit driver (Section 7.2);
 * :mod:`environment.race.capture` -- the Section 7.2 training images;
 * :mod:`environment.race.server` / :mod:`environment.race.client` -- ZeroMQ
-  race servers (Section 5.3.1);
+  race servers (Section 5.3.1), over :mod:`environment.race.transport`;
 * :mod:`environment.race.figures` -- Figures 5.1 and 5.2.
 
 See ``environment/race/README.md`` for the model, units and wire messages.

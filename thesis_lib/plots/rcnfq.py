@@ -19,13 +19,13 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from thesis_lib.registry import item
+from environment.robot.robot import ACTION_NAMES
+from thesis_lib.registry import item, thesis_q_frame
 
 TRAIN_COLOR = "tab:blue"
 VALIDATION_COLOR = "tab:green"
 BEST_COLOR = "gold"
 AFTER_UPDATE_COLOR = "tab:red"
-ACTION_NAMES = ("forward", "backward", "left", "right")
 
 
 def _curves(history: Any) -> tuple[np.ndarray, np.ndarray, list[int], int]:
@@ -193,26 +193,6 @@ def _q_panel(ax: Axes, frame: pd.DataFrame, title: str) -> None:
     ax.set_ylabel("predicted Q of the action taken")
     ax.set_title(title)
     ax.legend(fontsize=7)
-
-
-def thesis_q_frame() -> pd.DataFrame:
-    """Table 8.5's thesis numbers as a long frame (episode, action, mean, min, max, action_count)."""
-    values = item("Table 8.5").thesis_values
-    rows = []
-    for episode, counts in values["action_count"].items():
-        for a, name in enumerate(values["actions"]):
-            has_q = episode in values["mean_q"]
-            rows.append(
-                {
-                    "episode": episode,
-                    "action": name,
-                    "mean": values["mean_q"][episode][a] if has_q else np.nan,
-                    "min": values["min_q"][episode][a] if has_q else np.nan,
-                    "max": values["max_q"][episode][a] if has_q else np.nan,
-                    "action_count": counts[a],
-                }
-            )
-    return pd.DataFrame(rows)
 
 
 def figure_8_6(kit_summary: pd.DataFrame) -> Figure:

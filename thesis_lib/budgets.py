@@ -1,0 +1,73 @@
+"""The quick and thesis budgets of every notebook, in one place.
+
+A notebook's ``parameters`` cell picks a ``budget`` by name: ``"quick"`` for CI
+and a first look, ``"thesis"`` for the thesis's own scale. What each name means
+for a notebook is here, so the notebooks, the command line and the tests read
+the same numbers. :func:`knobs` looks one up and says what to do with an
+unknown name.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+BUDGET_NAMES = ("quick", "thesis")
+"""The budgets every notebook knows, quickest first."""
+
+CNN_EVOLUTION: Mapping[str, Mapping[str, Any]] = {
+    # Section 7.6.1: population 100, 100 generations, cxpb 0.5, tournament 10, indpb 0.05
+    "thesis": {"population_size": 100, "generations": 100},
+    "quick": {"population_size": 32, "generations": 12},
+}
+"""Notebook 01: the GA of each compressor run (``NeuroevolutionHyperparameters.cnn_thesis``)."""
+
+CNN_CEILING_SEARCH: Mapping[str, Mapping[str, Any]] = {
+    "thesis": {"restarts": 3, "steps": 2000},
+    "quick": {"restarts": 1, "steps": 1000},
+}
+"""Notebook 01: the search for the best arrangement of unit vectors
+(:func:`thesis_lib.compressor.fitness_ceiling`)."""
+
+RNN_EVOLUTION: Mapping[str, Mapping[str, Any]] = {
+    # Section 7.6.2: population 96, 100 generations, cxpb 0.5, indpb 0.10, sigma 1.5
+    "thesis": {"population_size": 96, "generations": 100, "episode_steps": 500},
+    "quick": {"population_size": 20, "generations": 10, "episode_steps": 120},
+}
+"""Notebook 02: the GA of each controller run and the length of its races (control steps)."""
+
+
+RCNFQ: Mapping[str, Mapping[str, Any]] = {
+    "quick": {
+        "episode_length": 250,
+        "iteration_scale": 0.02,
+        "sweep_iterations": 12,
+        "sweep_every": 4,
+        "subset_steps": 150,
+        "no_dropout_iterations": 150,
+        "no_dropout_every": 50,
+        "random_episodes": 2,
+    },
+    "thesis": {
+        "episode_length": 5000,
+        "iteration_scale": 1.0,
+        "sweep_iterations": 1000,
+        "sweep_every": 200,
+        "subset_steps": None,
+        "no_dropout_iterations": 1000,
+        "no_dropout_every": 200,
+        "random_episodes": 3,
+    },
+}
+"""Notebook 03 and ``python -m thesis_lib.chapter8 make-experience``: steps per episode; the iteration scale of the loop's fits (1 = the
+thesis's 1000, 1650 and 1650); the Figure 8.2 sweep's and Figure 8.7's iterations
+and target period (the thesis gives neither length; 1000 and 200 are batch 1's,
+this kit's choice); ``subset_steps``, the steps of episode 2 these side fits use
+(None: all); and how many ε = 1 episodes measure the random policy for Table 8.4."""
+
+
+def knobs(budgets: Mapping[str, Mapping[str, Any]], budget: str) -> dict[str, Any]:
+    """The settings of ``budget`` in one notebook's ``budgets`` (a copy), or a clear error."""
+    if budget not in budgets:
+        raise ValueError(f"budget must be one of {sorted(budgets)}, got {budget!r}")
+    return dict(budgets[budget])
