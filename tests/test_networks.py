@@ -211,6 +211,6 @@ def test_q_network_weights_start_with_keras_fans():
         (net.dense1.weight, math.sqrt(6 / 1412)),
         (net.dense2.weight, math.sqrt(6 / 257)),
     ):
-        assert float(weight.abs().max()) <= limit
-        assert float(weight.abs().max()) > 0.9 * limit  # uniform on the whole interval
+        assert float(weight.detach().abs().max()) <= limit
+        assert float(weight.detach().abs().max()) > 0.9 * limit  # uniform on the whole interval
     assert all(float(m.bias.abs().max()) == 0 for m in (net.trunk[0], net.trunk[3], net.dense1))

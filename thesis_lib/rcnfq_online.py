@@ -80,6 +80,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from environment.robot.reward import no_reward_parts
 from thesis_lib.data.experience import Episode, ExperienceSet, load_experience, write_experience
 from thesis_lib.files import atomic_write_bytes
 from thesis_lib.fit_jobs import FitJob, FitRunner
@@ -349,7 +350,7 @@ def run_episode(
     actions = np.empty(n, dtype=np.int64)
     rewards = np.empty(n, dtype=np.float32)
     q_pred = np.empty(n, dtype=np.float32)
-    parts = {"markers": 0.0, "bumper": 0.0, "reverse": 0.0}
+    parts = no_reward_parts()
     bumper_steps = 0
     start = time.perf_counter()
     frames[0] = transport.start_episode(seed)

@@ -31,7 +31,7 @@ from PIL import Image
 
 from environment.robot.arena import LABELS
 from environment.robot.camera import to_grayscale
-from environment.robot.reward import REWARD_PRESETS, RewardConfig
+from environment.robot.reward import REWARD_PRESETS, RewardConfig, no_reward_parts
 from environment.robot.robot import ACTIONS
 from environment.robot.sim import RobotSim, SimConfig
 
@@ -106,7 +106,7 @@ class RobotTrackEnv(gym.Env):
             random_start = bool(options["random_start"])
         self.sim.reset(self.np_random, random_start=random_start)
         self._t = 0
-        parts = {"markers": 0.0, "bumper": 0.0, "reverse": 0.0}
+        parts = no_reward_parts()
         return self._observe(), self._info(parts, self.sim.robot.bumper_pressed(), False)
 
     def step(self, action):
@@ -139,7 +139,7 @@ def random_episode(
     env = RobotTrackEnv(rewards=rewards, max_episode_steps=n_steps)
     env.reset(seed=seed)
     env.action_space.seed(seed)
-    parts = {"markers": 0.0, "bumper": 0.0, "reverse": 0.0}
+    parts = no_reward_parts()
     counts = np.zeros(len(ACTIONS), dtype=np.int64)
     total, pressed, truncated = 0.0, 0, False
     while not truncated:

@@ -80,6 +80,14 @@ CLIENT_2016_REWARDS = RewardConfig(red_then_yellow=-2.0, reverse=0.0)
 
 REWARD_PRESETS = {"thesis": THESIS_REWARDS, "client2016": CLIENT_2016_REWARDS}
 
+REWARD_PARTS = ("markers", "bumper", "reverse")
+"""The parts a time step's reward is the sum of (:meth:`RewardMachine.end_step`)."""
+
+
+def no_reward_parts() -> dict[str, float]:
+    """Every reward part at zero (a start, or a total to add steps' parts to)."""
+    return dict.fromkeys(REWARD_PARTS, 0.0)
+
 
 class RewardMachine:
     """Section 6.5's finite state machine over the colour sensor, bumper and action."""
