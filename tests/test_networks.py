@@ -213,4 +213,6 @@ def test_q_network_weights_start_with_keras_fans():
     ):
         assert float(weight.detach().abs().max()) <= limit
         assert float(weight.detach().abs().max()) > 0.9 * limit  # uniform on the whole interval
-    assert all(float(m.bias.detach().abs().max()) == 0 for m in (net.trunk[0], net.trunk[3], net.dense1))
+    assert all(
+        float(m.bias.detach().abs().max()) == 0 for m in (net.trunk[0], net.trunk[3], net.dense1)
+    )
