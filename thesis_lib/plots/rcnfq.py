@@ -49,6 +49,34 @@ def _mark_best(ax: Axes, val: np.ndarray, best: int) -> None:
         )
 
 
+def _focus(ax: Axes, *curves: np.ndarray, skip_fraction: float = 0.02) -> None:
+    """Fit the y-axis to the curves after their first ``skip_fraction`` of iterations.
+
+    A fit's first iterations can sit orders of magnitude above the rest (the initial
+    Q-network's outputs are far from the targets); drawn to scale they flatten every
+    later curve. Values cut off are named in a note on the axes, not hidden.
+    """
+    n = max(len(c) for c in curves)
+    start = min(max(2, round(skip_fraction * n)), n - 1)
+    rest = np.concatenate([c[start:] for c in curves if len(c) > start])
+    rest = rest[np.isfinite(rest)]
+    if rest.size == 0:
+        return
+    low, high = float(rest.min()), float(rest.max())
+    pad = 0.05 * (high - low or abs(high) or 1.0)
+    peak = max(float(np.nanmax(c)) for c in curves)
+    if peak > high + pad:
+        ax.set_ylim(low - pad, high + pad)
+        ax.annotate(
+            f"first iterations up to {peak:.3g}, above the axis",
+            xy=(0.01, 0.98),
+            xycoords="axes fraction",
+            va="top",
+            fontsize=7,
+            color="0.35",
+        )
+
+
 def plot_learning_curves(
     history: Any,
     ax: Axes | None = None,
@@ -71,6 +99,8 @@ def plot_learning_curves(
     ax.set_ylabel("MSE loss")
     if log_scale:
         ax.set_yscale("log")
+    else:
+        _focus(ax, train, val)
     if title:
         ax.set_title(title)
     if legend:
@@ -95,6 +125,7 @@ def plot_validation_detail(history: Any, ax: Axes | None = None, title: str | No
             later, val[later], color=AFTER_UPDATE_COLOR, zorder=4, label="first after update"
         )
     _mark_best(ax, val, best)
+    _focus(ax, val)
     ax.set_xlabel("iteration (epoch)")
     ax.set_ylabel("validation MSE")
     if title:
