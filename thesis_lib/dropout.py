@@ -71,18 +71,22 @@ def keep_mask(shape: torch.Size | tuple[int, ...], p: float, device="cpu") -> to
 
 
 class _ScaledMask(torch.autograd.Function):
-    """y = x * mask * scale, with the same mask in the backward pass."""
+    """y = x * mask * scale, with the same (bool) mask in the backward pass.
+
+    ``x * mask`` promotes the bool mask on the fly, so no float copy of it is made or
+    kept; the products are the same bits as with a float 0/1 mask.
+    """
 
     @staticmethod
     def forward(ctx, x: torch.Tensor, mask: torch.Tensor, scale: float) -> torch.Tensor:
-        weights = mask.to(x.dtype).mul_(scale)
-        ctx.save_for_backward(weights)
-        return x * weights
+        ctx.save_for_backward(mask)
+        ctx.scale = scale
+        return (x * mask).mul_(scale)
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
-        (weights,) = ctx.saved_tensors
-        return grad * weights, None, None
+        (mask,) = ctx.saved_tensors
+        return (grad * mask).mul_(ctx.scale), None, None
 
 
 class FastDropout(nn.Dropout):
