@@ -65,7 +65,7 @@ def _focus(ax: Axes, *curves: np.ndarray, skip_fraction: float = 0.02) -> None:
     low, high = float(rest.min()), float(rest.max())
     pad = 0.05 * (high - low or abs(high) or 1.0)
     peak = max(float(np.nanmax(c)) for c in curves)
-    if peak > high + pad:
+    if peak > 2 * high + pad:  # only a spike that would flatten the rest
         ax.set_ylim(low - pad, high + pad)
         ax.annotate(
             f"first iterations up to {peak:.3g}, above the axis",
