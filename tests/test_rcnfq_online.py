@@ -254,3 +254,19 @@ def test_a_killed_fit_worker_is_reported_and_the_other_workers_stop(tmp_path):
     while fit_workers() and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not fit_workers(), "a fit worker outlived the failed run"
+
+
+def test_recorded_episodes_are_replayed_without_a_robot(tmp_path):
+    recorded = load_experience(ROOT / "data" / "experience_tuples")  # 4 x 250 steps
+    config = tiny(
+        episodes=4, epsilon_schedule=(1.0, 0.5, 0.5, 0.2), episode_length=250, transport="zmq"
+    )
+    run = run_online(config, tmp_path, recorded=recorded, progress=False)
+    assert not robot_link._LIVE_ROBOTS  # the ZeroMQ robot was never started
+    assert run.experience.equals(recorded)
+    assert [(h.n_train, h.n_validation) for h in run.histories] == [(225, 25)] * 3
+    assert [i["average_reward"] for i in run.episode_info] == pytest.approx(
+        [float(e.rewards.mean()) for e in recorded.episodes]
+    )
+    again = run_online(config, tmp_path, recorded=recorded, progress=False)  # read back
+    assert [h.train_loss for h in again.histories] == [h.train_loss for h in run.histories]
