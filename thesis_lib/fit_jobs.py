@@ -18,6 +18,7 @@ import contextlib
 import json
 import os
 import shutil
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Self
@@ -84,7 +85,7 @@ def run_fit_job(job: FitJob, progress: bool = False) -> FitHistory:
             hyperparameters=job.hyperparameters,
             checkpoint_dir=folder / "checkpoint",
             progress=progress,
-            on_iteration=_ProgressFile(folder / "progress.json"),
+            on_iteration=_ProgressFile(_progress_path(job)),
         )
     finally:
         torch.set_num_threads(threads)
@@ -148,6 +149,7 @@ class FitRunner:
             future: concurrent.futures.Future = concurrent.futures.Future()
             future.set_result(run_fit_job(job, self.progress and not job.done()))
         else:
+            _progress_path(job).unlink(missing_ok=True)  # a crashed run's file names a dead pid
             future = self._pool.submit(run_fit_job, job)
         self._jobs[future] = job
         return future
@@ -156,9 +158,28 @@ class FitRunner:
         """Wait for ``future``, showing every running job's progress meanwhile."""
         while not future.done():
             concurrent.futures.wait([future], timeout=poll_s)
+            self._check_workers()
             self._show()
         self._show()
         return future.result()
+
+    def _check_workers(self) -> None:
+        """Raise if the process running a job has died.
+
+        The executor notices a dead worker by itself most of the time, but not always:
+        a worker killed at the wrong moment was seen to leave the pool waiting for it
+        forever. Each job's progress file names its process, so this looks directly.
+        """
+        for future, job in self._jobs.items():
+            if future.done():
+                continue
+            with contextlib.suppress(OSError, ValueError, KeyError):
+                pid = int(json.loads(_progress_path(job).read_text())["pid"])
+                if not _alive(pid):
+                    raise BrokenProcessPool(
+                        f"the worker process {pid} running fit {job.name!r} died; its last "
+                        f"checkpoint is in {job.folder} and a rerun resumes from it"
+                    )
 
     def _show(self) -> None:
         if not self.progress or self._pool is None:
@@ -169,9 +190,8 @@ class FitRunner:
             if future.done():
                 done += job.hyperparameters.iterations
                 continue
-            path = Path(job.folder) / "progress.json"
             with contextlib.suppress(OSError, ValueError):
-                state = json.loads(path.read_text())
+                state = json.loads(_progress_path(job).read_text())
                 done += state["iterations"]
                 running.append(f"{job.name} {state['iterations']} val {state['val']:.3f}")
         if self._bar is None:
@@ -197,6 +217,25 @@ def first_steps(experience: ExperienceSet, max_steps: int) -> ExperienceSet:
         for e in experience.episodes
     ]
     return ExperienceSet(episodes, pixel_scaling=experience.pixel_scaling)
+
+
+def _progress_path(job: FitJob) -> Path:
+    return Path(job.folder) / "progress.json"
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    stat = Path(f"/proc/{pid}/stat")
+    if stat.exists():  # Linux: the state letter follows the command name in parentheses
+        with contextlib.suppress(OSError, IndexError):
+            return stat.read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    return True
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
