@@ -11,7 +11,7 @@ over the distinct image pairs, where each phi_i has first been L2-normalised.
 Two details the printed formula leaves open, decided here:
 
 * **Normalisation.** The 2016 code divided every feature vector by its L2 norm
-  (REFERENCE_NOTES.md). After the final ReLU a vector can be all zero; we define
+  (the 2016 code; README). After the final ReLU a vector can be all zero; we define
   the normalised zero vector as the zero vector, so two all-zero images are at
   distance 0 and an all-zero and a unit vector at distance 1. The fitness of a
   network whose features are all zero is therefore exactly 0, never NaN.

@@ -173,7 +173,7 @@ class QNetwork(nn.Module):
         wiring: ``"thesis"`` follows Table 8.2 (ReLU after Dense 256).
             ``"published"`` reproduces the 2016 code, where the dropout after
             Dense 256 took the Dense output directly, so the hidden layer was
-            linear (see REFERENCE_NOTES.md).
+            linear (see the README's facts from the 2016 code).
 
     Because the trunk does not depend on the action, :meth:`q_all` computes the
     trunk and the state part of Dense 256 once per state and adds each action's
@@ -288,7 +288,7 @@ def preprocess_frames(frames: torch.Tensor) -> torch.Tensor:
     """uint8 grayscale frames ``(N, 64, 64)`` or ``(N, 1, 64, 64)`` -> float in [-1, 1).
 
     This is the intended scaling of the thesis, ``(x - 128) / 128``, computed in
-    floating point (the 2016 code wrapped around in uint8; see REFERENCE_NOTES.md).
+    floating point (the 2016 code wrapped around in uint8; see the README's facts from the 2016 code).
     """
     frames = torch.as_tensor(frames)
     if frames.dtype != torch.uint8:

@@ -14,7 +14,7 @@ A genetic algorithm over flat parameter vectors θ (see :mod:`thesis_lib.flat_pa
 4. the offspring replace the population (no elitism, as published; optional here).
 
 These are the semantics of DEAP's ``eaSimple`` as the 2016 code ran it
-(REFERENCE_NOTES.md). The loop is written out here (it does not call
+(the 2016 code; README). The loop is written out here (it does not call
 ``eaSimple``) so that a whole population is scored in one batched call, so that
 every generation is checkpointed, and so that elitism can be switched on.
 

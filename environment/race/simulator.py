@@ -114,7 +114,7 @@ class RaceConfig:
     Section 7.5 says 500 steps of 0.022 s (11 s), but at 10 km/h that allows at
     most ~31 m, while the thesis's fitness values (~300) need ~300 m: 500
     control steps at 5 Hz (99 s, up to ~275 m at 10 km/h) fit them
-    (REFERENCE_NOTES.md). Hence the default.
+    (the 2016 code; README). Hence the default.
     """
     image_size: int = 64
     """Side of the observation in pixels (Figure 5.1b)."""

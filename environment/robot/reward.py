@@ -36,7 +36,7 @@ The machine (:class:`RewardMachine`), as the kit implements it:
 
 :data:`THESIS_REWARDS` follows the thesis text and is the default;
 :data:`CLIENT_2016_REWARDS` is the 2016 client code (red then yellow -2, no
-reverse penalty; REFERENCE_NOTES).
+reverse penalty; the 2016 code, README).
 """
 
 from __future__ import annotations

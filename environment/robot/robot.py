@@ -3,7 +3,7 @@
 Section 6.2 describes a LEGO Mindstorms EV3 with "four large servo motors,
 attached to each wheel", a colour sensor on the bottom and a bumper on the
 front. Section 6.8 maps the action set {forward, backward, left, right} to
-motor torques; the 2016 client's mapping (REFERENCE_NOTES) gives each action a
+motor torques; the 2016 client's mapping (README, the 2016 code) gives each action a
 duty cycle per motor, in the order front-left, front-right, rear-left,
 rear-right, with the rear motors mounted mirrored:
 

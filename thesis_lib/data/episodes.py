@@ -2,7 +2,7 @@
 
 Algorithm 3 (Section 4.3) stores every transition (s, a, r, s') of an episode in a
 temporary buffer D~ and appends it to the replay buffer D. On the robot (Section
-6.6, REFERENCE_NOTES.md) s' of one step is the s of the next step, so an episode of
+6.6, README) s' of one step is the s of the next step, so an episode of
 N steps has only N + 1 distinct frames. Each episode is therefore stored ONCE, as
 frames plus per-step arrays:
 

@@ -2,7 +2,7 @@
 
 The published experiment code saved NumPy files ``D_s`` ``(N, 1, 64, 64)`` float32,
 ``D_a`` int32, ``D_r`` float32, ``D_s_prime`` like ``D_s``, and optionally
-``episode_r_history`` and ``q_predicted`` (REFERENCE_NOTES.md).
+``episode_r_history`` and ``q_predicted`` (the 2016 code; README).
 :func:`load_2016_layout` reads them from a folder or a zip (such as the released
 ``experience_tuples.zip``, also with one top-level folder) and detects the pixel
 scaling they carry (:data:`PIXEL_SCALINGS`); :func:`write_2016_layout` writes
