@@ -1,4 +1,4 @@
-"""The tree passes ``ruff check`` and ``ruff format --check`` (STYLE.md: Code)."""
+"""The tree passes ``ruff check`` and ``ruff format --check`` (README, Decisions: code style)."""
 
 import shutil
 import subprocess
