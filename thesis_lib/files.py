@@ -12,6 +12,7 @@ renames into place in one step, and removes its temporary on an error:
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import tempfile
@@ -41,6 +42,11 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
         handle.flush()
         os.fsync(handle.fileno())
     return path
+
+
+def atomic_write_json(path: str | Path, data: object) -> Path:
+    """Write ``data`` as indented JSON to ``path`` atomically (:func:`atomic_write_bytes`)."""
+    return atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
 
 
 @contextlib.contextmanager

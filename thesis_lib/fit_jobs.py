@@ -27,7 +27,7 @@ import torch
 from tqdm.auto import tqdm
 
 from thesis_lib.data.experience import Episode, ExperienceSet, load_experience
-from thesis_lib.files import atomic_write_bytes
+from thesis_lib.files import atomic_write_json
 from thesis_lib.rcnfq import FitHistory, FittedQ, RCNFQHyperparameters
 from thesis_lib.worker_pool import WorkerPool
 
@@ -90,7 +90,7 @@ def run_fit_job(job: FitJob, progress: bool = False) -> FitHistory:
     finally:
         torch.set_num_threads(threads)
     agent.save(job.agent_path)
-    _write_json(job.history_path, history.to_dict())  # last: its existence means "done"
+    atomic_write_json(job.history_path, history.to_dict())  # last: its existence means "done"
     shutil.rmtree(folder / "checkpoint", ignore_errors=True)
     return history
 
@@ -104,7 +104,7 @@ class _ProgressFile:
 
     def __call__(self, iteration: int, history: FitHistory) -> None:
         if iteration % self.every == 0:
-            _write_json(
+            atomic_write_json(
                 self.path,
                 {
                     "iterations": history.iterations_done,
@@ -236,10 +236,6 @@ def _alive(pid: int) -> bool:
         with contextlib.suppress(OSError, IndexError):
             return stat.read_text().rsplit(")", 1)[1].split()[0] != "Z"
     return True
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
 
 
 __all__ = ["FitJob", "FitRunner", "first_steps", "run_fit_job"]

@@ -82,7 +82,7 @@ from tqdm.auto import tqdm
 
 from environment.robot.reward import no_reward_parts
 from thesis_lib.data.experience import Episode, ExperienceSet, load_experience, write_experience
-from thesis_lib.files import atomic_write_bytes
+from thesis_lib.files import atomic_write_json
 from thesis_lib.fit_jobs import FitJob, FitRunner
 from thesis_lib.rcnfq import FitHistory, FittedQ, RCNFQHyperparameters, preset, select_action
 from thesis_lib.seeding import sub_seed
@@ -418,7 +418,7 @@ class RunFolder:
                     f"  not {config.to_dict()}\ndelete it or choose another checkpoint_dir"
                 )
         else:
-            _write_json(run_file, {"config": config.to_dict()})
+            atomic_write_json(run_file, {"config": config.to_dict()})
 
     def episode_dir(self, i: int) -> Path:
         return self.path / f"episode_{i:03d}"
@@ -434,7 +434,7 @@ class RunFolder:
             seed=self.config.seed,
             overwrite=True,
         )
-        _write_json(self.path / f"episode_{i:03d}.json", info)  # last: the episode is done
+        atomic_write_json(self.path / f"episode_{i:03d}.json", info)  # last: the episode is done
 
     def episode(self, i: int) -> tuple[ExperienceSet, dict[str, Any]]:
         info = json.loads((self.path / f"episode_{i:03d}.json").read_text())
@@ -460,10 +460,6 @@ class RunFolder:
             torch_threads=self.config.torch_threads,
             max_steps=max_steps,
         )
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
 
 
 # ---------------------------------------------------------------------------
