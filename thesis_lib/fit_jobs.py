@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Self
 
 import torch
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from thesis_lib.data.experience import Episode, ExperienceSet, load_experience
 from thesis_lib.files import atomic_write_json

@@ -84,7 +84,7 @@ import numpy as np
 import pandas as pd
 import torch
 from torch import nn
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from environment.robot.robot import ACTION_NAMES, N_ACTIONS
 from thesis_lib.data.episodes import Transitions

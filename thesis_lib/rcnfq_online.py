@@ -78,7 +78,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from environment.robot.reward import no_reward_parts
 from thesis_lib.data.experience import Episode, ExperienceSet, load_experience, write_experience
