@@ -78,3 +78,25 @@ def test_the_quick_plan_runs_its_own_dropout_twin():
     assert with_dropout_name(fits) == "with_dropout"
     assert fits["with_dropout"].hyperparameters.iterations == 150
     assert all(f.max_steps == 150 for n, f in fits.items() if n.startswith("sweep"))
+
+
+def test_variant_config_sets_loop_and_fit_settings_and_refuses_unknown_names():
+    from thesis_lib.chapter8 import experiment_config, variant_config, variant_name
+
+    base = experiment_config("quick", 0)
+    changed = variant_config(base, replay="accumulate", wiring="published")
+    assert changed.replay == "accumulate" and base.replay == "episode"
+    assert changed.fit_overrides == {"wiring": "published"}
+    assert all(changed.fit_hyperparameters(k).wiring == "published" for k in range(3))
+    assert variant_config(base) == base
+    with pytest.raises(ValueError, match="unknown setting.*wirring"):
+        variant_config(base, wirring="published")
+    with pytest.raises(ValueError, match="sampling"):
+        variant_config(base, sampling="sometimes")  # refused before anything runs
+    with pytest.raises(ValueError, match="replay"):
+        variant_config(base, replay="all")
+    assert variant_name() == "baseline"
+    assert variant_name(wiring="published", replay="accumulate") == (
+        "replay=accumulate,wiring=published"
+    )
+    assert "/" not in variant_name(softmax_temperature="a/b")

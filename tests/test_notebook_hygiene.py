@@ -9,22 +9,27 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 
 
+SOLUTIONS_DIR = REPO / "notebooks" / "solutions"
+
+
 def tracked_notebooks() -> list[Path]:
     listed = subprocess.run(
         ["git", "ls-files", "*.ipynb"], cwd=REPO, capture_output=True, text=True, check=False
     ).stdout.split()
-    on_disk = sorted((REPO / "notebooks").glob("*.ipynb"))
+    on_disk = sorted((REPO / "notebooks").glob("*.ipynb")) + sorted(SOLUTIONS_DIR.glob("*.ipynb"))
     return sorted({REPO / p for p in listed} | set(on_disk))
 
 
-NOTEBOOKS = tracked_notebooks()
+ALL_NOTEBOOKS = tracked_notebooks()
+SOLUTIONS = [p for p in ALL_NOTEBOOKS if p.parent == SOLUTIONS_DIR]
+NOTEBOOKS = [p for p in ALL_NOTEBOOKS if p not in SOLUTIONS]
 
 
 def test_there_are_notebooks():
     assert NOTEBOOKS, "notebooks/ holds no notebooks"
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+@pytest.mark.parametrize("path", ALL_NOTEBOOKS, ids=[p.name for p in ALL_NOTEBOOKS])
 def test_notebook_is_clean(path):
     nb = json.loads(path.read_text())
     cells = nb["cells"]
@@ -69,5 +74,18 @@ def test_every_notebook_on_disk_is_tracked_by_git():
     if listed.returncode != 0:
         pytest.skip(f"not a git checkout: {listed.stderr.strip()}")
     tracked = {REPO / p for p in listed.stdout.split()}
-    untracked = [p.name for p in NOTEBOOKS if p not in tracked]
+    untracked = [p.name for p in ALL_NOTEBOOKS if p not in tracked]
     assert not untracked, f"notebooks not committed (a fresh clone would lack them): {untracked}"
+
+
+def test_each_solutions_notebook_answers_a_notebook_with_exercises():
+    assert SOLUTIONS, "notebooks/solutions/ holds no solutions"
+    for path in SOLUTIONS:
+        number, rest = path.name.split("_", 1)
+        assert rest.endswith("_solutions.ipynb"), f"{path.name}: name it NN_<notebook>_solutions"
+        chapter = REPO / "notebooks" / (rest.removesuffix("_solutions.ipynb") + ".ipynb")
+        chapter = chapter.with_name(f"{number}_{chapter.name}")
+        assert chapter in NOTEBOOKS, f"{path.name} answers no notebook ({chapter.name} is missing)"
+        text = chapter.read_text()
+        assert "## Exercises" in text, f"{chapter.name} has no Exercises section to answer"
+        assert f"solutions/{path.name}" in text, f"{chapter.name} does not point to {path.name}"

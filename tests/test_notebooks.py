@@ -98,3 +98,17 @@ def test_report_lists_every_thesis_item_as_produced_with_real_figures(quick_resu
                 assert image.format == "PNG"
                 pixels = np.asarray(image.convert("L"), dtype=float)
             assert pixels.var() > 25.0, f"{entry.key}: the figure is (nearly) blank"
+
+
+SOLUTIONS = sorted((discover()[0].parent / "solutions").glob("*.ipynb"))
+
+
+@pytest.mark.parametrize("path", SOLUTIONS, ids=[p.name for p in SOLUTIONS])
+def test_exercise_solutions_run_at_the_quick_budget(path, tmp_path):
+    """The worked solutions execute, and their own checks (asserts) hold."""
+    run = run_notebook(path, "quick", 0, tmp_path, timeout_s=900)
+    executed = json.loads((tmp_path / run.notebook).read_text())
+    printed = "".join(
+        _text(o.get("text", "")) for c in executed["cells"] for o in c.get("outputs", [])
+    )
+    assert "not yet" not in printed, "a worked solution fails its own check_ function"

@@ -10,6 +10,9 @@
   dropout.
 * :func:`beats_random` and :func:`overfitting_pattern` -- what "reproduced"
   means for Table 8.4 / Figure 8.5 and for Figure 8.7.
+* :func:`variant_config`, :func:`run_variant` and :func:`variant_summary` -- the
+  loop with one setting changed, in its own folder, for the exercises: e.g.
+  ``run_variant(config, results, softmax_temperature=0.1)``.
 * :func:`make_experience` -- the kit's stand-in for the thesis's released
   experience tuples (the 2016 ``experience_tuples.zip`` is no longer
   available): the loop's four episodes, written in the kit format
@@ -21,17 +24,20 @@
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import sys
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
+from environment.robot.robot import ACTION_NAMES
 from thesis_lib.budgets import RCNFQ, knobs
 from thesis_lib.data.experience import write_experience
-from thesis_lib.rcnfq import FitHistory, preset
+from thesis_lib.rcnfq import FitHistory, RCNFQHyperparameters, preset
 from thesis_lib.rcnfq_online import OnlineConfig, OnlineRun, SideFit, run_online
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -158,6 +164,77 @@ def overfitting_pattern(history: FitHistory, early: float = 0.2) -> tuple[bool, 
         f"last {val[-1]:.3f}"
     )
     return bool(falls and rises), text
+
+
+# ---------------------------------------------------------------------------
+# Variants: the loop with settings changed (the exercises)
+# ---------------------------------------------------------------------------
+
+_LOOP_FIELDS = {f.name for f in fields(OnlineConfig)}
+_FIT_FIELDS = {f.name for f in fields(RCNFQHyperparameters)} - _LOOP_FIELDS
+
+
+def variant_config(config: OnlineConfig, **changes: Any) -> OnlineConfig:
+    """``config`` with ``changes``: a field of :class:`OnlineConfig` is set as given
+    (``replay="accumulate"``, ``softmax_temperature=0.1``, ``rewards="client2016"``),
+    a fit hyperparameter is set in every loop fit (``wiring="published"``,
+    ``sampling="bootstrap"``, ``dropout=0``). Raises ``ValueError`` for any other name
+    or an invalid value, before anything runs."""
+    unknown = sorted(set(changes) - _LOOP_FIELDS - _FIT_FIELDS)
+    if unknown:
+        raise ValueError(
+            f"unknown setting(s) {unknown}. Loop settings (OnlineConfig): "
+            f"{sorted(_LOOP_FIELDS)}; fit settings (RCNFQHyperparameters): {sorted(_FIT_FIELDS)}"
+        )
+    loop = {k: v for k, v in changes.items() if k in _LOOP_FIELDS}
+    fit = {k: v for k, v in changes.items() if k in _FIT_FIELDS}
+    if fit:
+        loop["fit_overrides"] = {**config.fit_overrides, **loop.get("fit_overrides", {}), **fit}
+    changed = replace(config, **loop)
+    for k in range(changed.n_fits()):
+        changed.fit_hyperparameters(k)  # raises now for an invalid fit setting
+    return changed
+
+
+def variant_name(**changes: Any) -> str:
+    """A folder name for ``changes``: ``"baseline"``, or e.g. ``"softmax_temperature=0.1"``."""
+    if not changes:
+        return "baseline"
+    text = ",".join(f"{k}={v}" for k, v in sorted(changes.items()))
+    return re.sub(r"[^A-Za-z0-9_.,=+-]", "_", text)
+
+
+def run_variant(
+    config: OnlineConfig,
+    results_dir: str | Path,
+    *,
+    workers: int = 1,
+    progress: bool = False,
+    **changes: Any,
+) -> OnlineRun:
+    """Run the loop of ``config`` (no side fits) with ``changes`` (:func:`variant_config`)
+    in ``results_dir/variants/<variant_name>``. Calling it again with the same changes
+    reads the finished run back (or resumes a stopped one) instead of running it again."""
+    changed = variant_config(config, **changes)
+    folder = Path(results_dir) / "variants" / variant_name(**changes)
+    return run_online(changed, folder, workers=workers, progress=progress)
+
+
+def variant_summary(runs: dict[str, OnlineRun]) -> pd.DataFrame:
+    """One row per named run: each episode's average reward per step, each loop fit's
+    lowest validation loss, and the share of each action in the last episode."""
+    rows = []
+    for name, run in runs.items():
+        row: dict[str, Any] = {"run": name}
+        for i, rewards in enumerate(run.rewards_per_episode()):
+            row[f"reward ep {i + 1}"] = round(float(np.mean(rewards)), 3)
+        for k, history in enumerate(run.histories):
+            row[f"best val fit {k + 1}"] = round(history.best_validation_loss, 4)
+        last = run.actions_per_episode()[-1]
+        for a, action in enumerate(ACTION_NAMES):
+            row[f"% {action} (last ep)"] = round(100 * float(np.mean(last == a)), 1)
+        rows.append(row)
+    return pd.DataFrame(rows).set_index("run")
 
 
 # ---------------------------------------------------------------------------
