@@ -14,7 +14,7 @@ The policy of Chapter 7 (Sections 7.3-7.5):
 The objective of Section 7.5 is :func:`thesis_lib.objective.race_fitness`
 of the race signals (distance, damage, maximum velocity and the mean control
 change c, defined in ``environment/race/README.md``). A candidate's fitness is
-its **minimum over the two mirror-image tracks** (the 2016 code; README), so a
+its **minimum over the two mirror-image tracks** (Section 7.5's text; the 2016 code too), so a
 controller that only turns one way scores low.
 
 POLICY-SEARCH-NEUROEVOLUTION (Algorithm 2) is NEUROEVOLUTION (Algorithm 1,
