@@ -35,8 +35,11 @@ test: $(STAMP)
 # JupyterLab refuses to run as root without --allow-root (containers, CI machines).
 LAB_ROOT_FLAG = $(if $(filter 0,$(shell id -u)),--allow-root,)
 
+# Rooted at the kit, so notebooks/, their solutions and the executed copies in results/
+# are all one click away; it opens at notebook 00.
 lab: $(STAMP)
-	$(VENV)/bin/jupyter lab --notebook-dir=notebooks --ServerApp.ip=127.0.0.1 $(LAB_ROOT_FLAG) $(LAB_ARGS)
+	$(VENV)/bin/jupyter lab --ServerApp.root_dir=. --ServerApp.ip=127.0.0.1 \
+		--LabApp.default_url=/lab/tree/notebooks/00_environments.ipynb $(LAB_ROOT_FLAG) $(LAB_ARGS)
 
 clean-results:
 	rm -rf results
