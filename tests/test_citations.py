@@ -57,8 +57,10 @@ def broken_citations() -> list[str]:
         path = REPO / name
         if path.suffix not in (".py", ".md", ".ipynb", ".toml") and path.name != "Makefile":
             continue
+        if path == Path(__file__):  # its own examples of broken references
+            continue
         text = _text(path)
-        if "../shared" in text and path != Path(__file__):
+        if "../shared" in text:
             found.append(f"{name}: cites ../shared, which users do not have")
         for match in _PATH.finditer(text):
             ref = match.group(1)

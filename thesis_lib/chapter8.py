@@ -36,7 +36,12 @@ import pandas as pd
 
 from environment.robot.robot import ACTION_NAMES
 from thesis_lib.budgets import RCNFQ, knobs
-from thesis_lib.data.experience import write_experience
+from thesis_lib.data.experience import (
+    ExperienceSet,
+    load_2016_layout,
+    load_experience,
+    write_experience,
+)
 from thesis_lib.rcnfq import FitHistory, RCNFQHyperparameters, preset
 from thesis_lib.rcnfq_online import OnlineConfig, OnlineRun, SideFit, run_online
 
@@ -126,6 +131,33 @@ def side_fits(config: OnlineConfig, settings: dict[str, Any]) -> dict[str, SideF
 def with_dropout_name(fits: dict[str, SideFit]) -> str:
     """The side fit drawn beside Figure 8.7: ``with_dropout`` or the sweep's twin."""
     return "with_dropout" if "with_dropout" in fits else sweep_name(2.5e-4, False)
+
+
+def fit_plan(fits: dict[str, SideFit]) -> pd.DataFrame:
+    """One row per side fit: its batch, iterations, Q̂ period, η, batch mode, dropout."""
+    return pd.DataFrame(
+        [
+            {
+                "fit": name,
+                "batch (episode)": fit.after_episode + 1,
+                "iterations": fit.hyperparameters.iterations,
+                "Q̂ every": fit.hyperparameters.target_update_every,
+                "η": fit.hyperparameters.learning_rate,
+                "batch mode": "full" if fit.hyperparameters.full_batch else "mini",
+                "dropout": fit.hyperparameters.dropout,
+            }
+            for name, fit in fits.items()
+        ]
+    )
+
+
+def load_recorded(path: str | Path) -> ExperienceSet:
+    """Recorded episodes to replay the fits on: a folder in the kit's format (it has a
+    ``manifest.json``), or the thesis's 2016 layout (a folder or its zip)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no experience data at {path}")
+    return load_experience(path) if (path / "manifest.json").exists() else load_2016_layout(path)
 
 
 def side_fit_iterations(fits: dict[str, SideFit]) -> int:

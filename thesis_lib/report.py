@@ -78,6 +78,17 @@ def collect(results_dir: Path) -> list[ItemResult]:
     return results
 
 
+def notebook_items(results_dir: str | Path, notebook: str) -> pd.DataFrame:
+    """The items ``notebook`` made in ``results_dir``: key, status and verdict (the
+    table a notebook ends with)."""
+    rows = [
+        {"item": r.item.key, "status": r.status, "verdict": r.verdict}
+        for r in collect(Path(results_dir))
+        if r.item.notebook == notebook
+    ]
+    return pd.DataFrame(rows)
+
+
 def _metadata(results_dir: Path) -> dict[str, Any]:
     path = results_dir / "run_metadata.json"
     meta = json.loads(path.read_text()) if path.exists() else {}
