@@ -172,10 +172,12 @@ def test_mutation_sweep_gives_one_seeded_run_per_probability(tmp_path):
 
 
 def test_fitness_ceiling_is_exact_for_three_images_and_near_one_for_forty():
-    from thesis_lib.compressor import fitness_ceiling
+    from thesis_lib.compressor import fitness_ceiling, fitness_ceiling_restarts
 
     # three images can sit on the three corners of the positive octant: 2 sqrt(2)
     assert fitness_ceiling(3, restarts=1, steps=400) == pytest.approx(2 * np.sqrt(2), abs=1e-3)
+    each = fitness_ceiling_restarts(3, restarts=2, steps=400)
+    assert len(each) == 2 and max(each) == fitness_ceiling(3, restarts=2, steps=400)
     forty = fitness_ceiling(40, restarts=1, steps=1000)
     assert 0.9 < forty < 1.1  # far below the thesis's 1.30 (see notebook 01)
 

@@ -24,7 +24,7 @@ CNN_EVOLUTION: Mapping[str, Mapping[str, Any]] = {
 
 CNN_CEILING_SEARCH: Mapping[str, Mapping[str, Any]] = {
     "thesis": {"restarts": 3, "steps": 2000},
-    "quick": {"restarts": 1, "steps": 1000},
+    "quick": {"restarts": 3, "steps": 1000},
 }
 """Notebook 01: the search for the best arrangement of unit vectors
 (:func:`thesis_lib.compressor.fitness_ceiling`)."""

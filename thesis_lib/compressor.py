@@ -422,20 +422,28 @@ def load_compressor(path: str | Path) -> CNNCompressor:
 def fitness_ceiling(
     n_images: int = 40, dims: int = 3, restarts: int = 3, steps: int = 2000, seed: int = 0
 ) -> float:
-    """Estimate the best Section 7.2 fitness ANY compressor could reach on ``n_images`` images.
+    """Estimate the best Section 7.2 fitness ANY compressor could reach on ``n_images`` images:
+    the best of :func:`fitness_ceiling_restarts`."""
+    return max(fitness_ceiling_restarts(n_images, dims, restarts, steps, seed))
+
+
+def fitness_ceiling_restarts(
+    n_images: int = 40, dims: int = 3, restarts: int = 3, steps: int = 2000, seed: int = 0
+) -> list[float]:
+    """The Section 7.2 fitness of the best arrangement each random restart finds.
 
     The objective only sees the normalised features, which after the last ReLU
     are non-negative unit vectors (or zero). So no network can beat the best
     arrangement of ``n_images`` free points in the positive orthant of the unit
     sphere. This finds such an arrangement numerically (Adam on free points,
     with a soft minimum, ``restarts`` random starts) and returns the exact
-    objective of the best one found. It is a lower estimate of the true ceiling
-    (a local optimum), good to about 0.01 for 40 points, where it is about 1.0
-    in three dimensions.
+    objective of the arrangement each start ends at. Each is a lower estimate of
+    the true ceiling (a local optimum); their spread shows how far apart the local
+    optima are. For 40 points in three dimensions they are about 1.0.
     """
     generator = torch.Generator().manual_seed(seed)
     rows, cols = torch.triu_indices(n_images, n_images, offset=1)
-    best = 0.0
+    found = []
     for _ in range(restarts):
         points = torch.rand(n_images, dims, generator=generator).requires_grad_(True)
         optimiser = torch.optim.Adam([points], lr=0.01)
@@ -449,5 +457,5 @@ def fitness_ceiling(
             loss.backward()
             optimiser.step()
         with torch.no_grad():
-            best = max(best, float(discrimination_fitness(F.relu(points)[None])[0]))
-    return best
+            found.append(float(discrimination_fitness(F.relu(points)[None])[0]))
+    return found
