@@ -270,3 +270,27 @@ def test_recorded_episodes_are_replayed_without_a_robot(tmp_path):
     )
     again = run_online(config, tmp_path, recorded=recorded, progress=False)  # read back
     assert [h.train_loss for h in again.histories] == [h.train_loss for h in run.histories]
+
+
+def test_a_recorded_episode_replays_to_the_robot_path_it_drove(tmp_path):
+    from dataclasses import replace as with_
+
+    from thesis_lib.plots.rcnfq import robot_drive_animation
+    from thesis_lib.rcnfq_online import replay_poses
+
+    config = tiny(random_start=True)
+    run = run_online(config, tmp_path, progress=False)
+    episode = run.experience.episodes[1]  # ε = 0.5, after a fit
+    poses = replay_poses(config, 1, episode)
+    assert poses.shape == (episode.n_steps + 1, 3)
+    assert np.ptp(poses[:, :2], axis=0).max() > 0.01  # the robot moved
+    assert np.array_equal(replay_poses(config, 1, episode, steps=10), poses[:11])
+    tampered = with_(episode, frames=episode.frames.copy())
+    tampered.frames[5] ^= 1
+    with pytest.raises(ValueError, match="frame 5 differs"):
+        replay_poses(config, 1, tampered)
+    with pytest.raises(ValueError, match="does not replay"):
+        replay_poses(config, 0, episode)  # another episode's seed
+    anim = robot_drive_animation({"episode 2": (episode.frames, poses)}, every=10)
+    anim.save(tmp_path / "drive.gif", writer="pillow", fps=2, dpi=30)
+    assert (tmp_path / "drive.gif").stat().st_size > 1000

@@ -647,6 +647,35 @@ def evaluate_policy(
     return info
 
 
+def replay_poses(
+    config: OnlineConfig, episode_index: int, episode: Episode, steps: int | None = None
+) -> np.ndarray:
+    """The robot's poses ``(steps + 1, 3)`` (x, y, heading) during the first ``steps``
+    steps (default: all) of a recorded episode.
+
+    The loop records frames, actions and rewards, not where the robot was. The world
+    is deterministic given the episode's seed and the actions, so this drives a fresh
+    in-process robot with the same settings through the same actions. Every replayed
+    frame is compared with the recorded one, and a ``ValueError`` says where they part
+    (an episode recorded elsewhere, e.g. the thesis's robot, cannot be replayed).
+    """
+    replay = InProcessTransport(replace(config, episode_length=episode.n_steps))
+    try:
+        frame = replay.start_episode(episode_seed(config.seed, episode_index))
+        poses = [np.array(replay.env.unwrapped.sim.pose(), dtype=np.float64)]
+        for t, action in enumerate(episode.actions[:steps]):
+            if not np.array_equal(frame, episode.frames[t]):
+                raise ValueError(
+                    f"episode {episode_index + 1} does not replay: frame {t} differs from the "
+                    "recorded one (was it recorded with other settings, or on another robot?)"
+                )
+            frame, _, info = replay.step(int(action))
+            poses.append(np.array(info["pose"], dtype=np.float64))
+    finally:
+        replay.close()
+    return np.asarray(poses, dtype=np.float64)
+
+
 __all__ = [
     "THESIS_FIT_PRESETS",
     "InProcessTransport",
@@ -661,6 +690,7 @@ __all__ = [
     "fit_seed",
     "make_transport",
     "rc_nfq",
+    "replay_poses",
     "run_episode",
     "run_online",
     "scaled",

@@ -16,9 +16,11 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from matplotlib import animation
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from environment.robot.figures import plot_arena
 from environment.robot.robot import ACTION_NAMES
 from thesis_lib.registry import item, thesis_q_frame
 
@@ -253,3 +255,52 @@ def figure_8_7(history: Any, with_dropout: Any | None = None) -> Figure:
         axes[0, 1].set_title("the same fit with dropout 0.25 (kit addition)")
     fig.tight_layout()
     return fig
+
+
+def robot_drive_animation(
+    drives: Mapping[str, tuple[np.ndarray, np.ndarray]], every: int = 3, interval_ms: int = 150
+) -> animation.FuncAnimation:
+    """The robot's camera view (top) and its path on the arena map so far (bottom),
+    one column per drive. ``drives[label] = (frames, poses)``: uint8 ``(N + 1, 64, 64)``
+    frames and ``(N + 1, >=2)`` poses of the same steps (e.g. from
+    :func:`thesis_lib.rcnfq_online.replay_poses`); one animation frame per ``every`` steps."""
+    labels = list(drives)
+    n = min(len(frames) for frames, _ in drives.values())
+    fig, axes = plt.subplots(
+        2, len(labels), figsize=(3.2 * len(labels), 6.4), height_ratios=[1, 1.5], squeeze=False
+    )
+    images, paths, heads = [], [], []
+    for col, label in enumerate(labels):
+        frames = drives[label][0]
+        cam, arena = axes[0, col], axes[1, col]
+        images.append(cam.imshow(frames[0], cmap="gray", vmin=0, vmax=255))
+        cam.set_xticks([])
+        cam.set_yticks([])
+        cam.set_title(label, fontsize=9)
+        plot_arena(None, ax=arena, title="path so far")
+        arena.title.set_fontsize(9)
+        arena.legend().remove()
+        arena.tick_params(labelsize=7)
+        arena.set_xlabel("x (m)", fontsize=8)
+        arena.set_ylabel("y (m)", fontsize=8)
+        (line,) = arena.plot([], [], color="tab:green", lw=1.2)
+        (head,) = arena.plot([], [], "o", color="tab:red", ms=5)
+        paths.append(line)
+        heads.append(head)
+    caption = fig.suptitle("step 0", fontsize=9)
+    fig.tight_layout()
+
+    def draw(k: int) -> list[Any]:
+        for col, label in enumerate(labels):
+            frames, poses = drives[label]
+            images[col].set_data(frames[k])
+            paths[col].set_data(poses[: k + 1, 0], poses[: k + 1, 1])
+            heads[col].set_data([poses[k, 0]], [poses[k, 1]])
+        caption.set_text(f"time step {k}")
+        return [*images, *paths, *heads, caption]
+
+    anim = animation.FuncAnimation(
+        fig, draw, frames=list(range(0, n, every)), interval=interval_ms, blit=False
+    )
+    plt.close(fig)
+    return anim
