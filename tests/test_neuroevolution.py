@@ -202,3 +202,37 @@ def test_figures_have_one_line_per_run():
     assert len(feature_scatter(features, labels=[0, 1] * 4).axes) == 2
     with pytest.raises(ValueError, match="lacks column"):
         fitness_by_mutation({0.1: frame[["max"]]})
+
+
+def test_seeds_are_drawn_as_their_mean_with_a_band_from_lowest_to_highest():
+    low = pd.DataFrame({"max": [0.5, 0.6], "mean": [0.2, 0.3]})
+    high = low + 0.2
+    fig = fitness_by_mutation({0.2: [low, high], 0.5: [low, high]}, thesis_best=None)
+    assert np.allclose(fig.axes[0].lines[0].get_ydata(), [0.6, 0.7])  # the mean of the seeds
+    assert len(fig.axes[0].collections) == 2  # one band per mutation probability
+    assert "mean of 2 seeds" in fig._suptitle.get_text()
+    assert not fitness_by_mutation({0.2: low}).axes[0].collections  # one seed: no band
+
+
+def test_the_seed_spread_of_the_best_fitness():
+    from types import SimpleNamespace
+
+    from thesis_lib.tables import seed_spread, sweep_summary
+
+    def run(best, seed):
+        frame = pd.DataFrame({"max": [best], "mean": [best / 2], "nevals": [10]})
+        return SimpleNamespace(
+            best_fitness=best,
+            generation_best_fitness=[best],
+            logbook_frame=lambda: frame,
+            hyperparameters=SimpleNamespace(seed=seed),
+            wall_time_s=1.0,
+        )
+
+    sweeps = {0: {0.2: run(0.9, 10), 0.5: run(0.8, 11)}, 1: {0.2: run(1.0, 20), 0.5: run(0.7, 21)}}
+    summary = sweep_summary(sweeps)
+    assert len(summary) == 4 and summary["evaluations"].tolist() == [10] * 4
+    spread = seed_spread(summary).set_index("mutation probability")
+    assert spread.loc[0.2, "mean best"] == pytest.approx(0.95)
+    assert spread.loc[0.2, "sd"] == pytest.approx(np.std([0.9, 1.0], ddof=1))
+    assert (spread.loc[0.5, "lowest"], spread.loc[0.5, "highest"]) == (0.7, 0.8)

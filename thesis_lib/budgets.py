@@ -22,6 +22,10 @@ CNN_EVOLUTION: Mapping[str, Mapping[str, Any]] = {
 }
 """Notebook 01: the GA of each compressor run (``NeuroevolutionHyperparameters.cnn_thesis``)."""
 
+CNN_SEEDS: Mapping[str, int] = {"thesis": 5, "quick": 2}
+"""Notebook 01: how many seeds (``seed``, ``seed + 1``, ...) run the whole mutation sweep;
+Figure 7.2 shows their mean and spread. The thesis reports one run per setting."""
+
 CNN_CEILING_SEARCH: Mapping[str, Mapping[str, Any]] = {
     "thesis": {"restarts": 3, "steps": 2000},
     "quick": {"restarts": 3, "steps": 1000},

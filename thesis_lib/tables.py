@@ -9,7 +9,10 @@
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Mapping
+from typing import Any
 
+import numpy as np
 import pandas as pd
 import torch
 from torch import nn
@@ -367,6 +370,44 @@ def neuroevolution_hyperparameters(hp, applies: str = "CNN compressor") -> pd.Da
     )
     frame[frame.columns[-1]] = frame[frame.columns[-1]].astype(str)
     return frame
+
+
+def sweep_summary(sweeps: Mapping[int, Mapping[float, Any]]) -> pd.DataFrame:
+    """One row per run of :func:`run_mutation_sweep` results by seed,
+    ``sweeps[seed][mutation probability]``: its best fitness, when it was found, the
+    final mean fitness, the evaluations and the wall time."""
+    rows = []
+    for sweep_seed, runs in sweeps.items():
+        for p, r in runs.items():
+            logbook = r.logbook_frame()
+            rows.append(
+                {
+                    "sweep seed": sweep_seed,
+                    "mutation probability": p,
+                    "run seed": r.hyperparameters.seed,
+                    "best fitness": r.best_fitness,
+                    "generation of best": int(np.argmax(r.generation_best_fitness)),
+                    "final mean fitness": logbook["mean"].iloc[-1],
+                    "evaluations": int(logbook["nevals"].sum()),
+                    "run seconds": r.wall_time_s,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def seed_spread(summary: pd.DataFrame) -> pd.DataFrame:
+    """Per mutation probability, the best fitness over the seeds of :func:`sweep_summary`:
+    mean, standard deviation, lowest and highest."""
+    best = summary.groupby("mutation probability")["best fitness"]
+    return pd.DataFrame(
+        {
+            "seeds": best.count(),
+            "mean best": best.mean(),
+            "sd": best.std(ddof=1),
+            "lowest": best.min(),
+            "highest": best.max(),
+        }
+    ).reset_index()
 
 
 def best_fitness_by_mutation(

@@ -32,14 +32,16 @@ def _check_frame(name: object, frame: pd.DataFrame, columns: Sequence[str]) -> N
 
 
 def fitness_by_mutation(
-    runs: Mapping[float, pd.DataFrame],
+    runs: Mapping[float, pd.DataFrame | Sequence[pd.DataFrame]],
     thesis_best: float | None = 1.30,
     title: str = "Figure 7.2",
     ceiling: float | None = None,
 ) -> Figure:
     """Figure 7.2: max (a) and mean (b) fitness per generation for each mutation probability.
 
-    ``runs`` maps the mutation probability α3 to that run's logbook frame.
+    ``runs`` maps the mutation probability α3 to that run's logbook frame, or to a
+    list of frames, one per seed: the line is then the mean over the seeds and the
+    shaded band runs from the lowest to the highest seed.
     ``thesis_best`` draws the thesis's best fitness as a dashed reference line
     in panel (a) (``None`` to omit it); ``ceiling`` (e.g. from
     :func:`thesis_lib.compressor.fitness_ceiling`) a dotted line for the best
@@ -49,10 +51,19 @@ def fitness_by_mutation(
         raise ValueError("fitness_by_mutation needs at least one run")
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharex=True)
     colours = plt.cm.viridis(np.linspace(0, 0.9, len(runs)))
-    for colour, (mutpb, frame) in zip(colours, sorted(runs.items())):
-        _check_frame(mutpb, frame, ("max", "mean"))
-        axes[0].plot(frame.index, frame["max"], color=colour, label=f"{mutpb:.2f}")
-        axes[1].plot(frame.index, frame["mean"], color=colour, label=f"{mutpb:.2f}")
+    n_seeds = 1
+    for colour, (mutpb, frames) in zip(colours, sorted(runs.items())):
+        frames = [frames] if isinstance(frames, pd.DataFrame) else list(frames)
+        n_seeds = max(n_seeds, len(frames))
+        for frame in frames:
+            _check_frame(mutpb, frame, ("max", "mean"))
+        for ax, column in zip(axes, ("max", "mean")):
+            values = pd.concat([f[column] for f in frames], axis=1)
+            ax.plot(values.index, values.mean(axis=1), color=colour, label=f"{mutpb:.2f}")
+            if len(frames) > 1:
+                ax.fill_between(
+                    values.index, values.min(axis=1), values.max(axis=1), color=colour, alpha=0.15
+                )
     if thesis_best is not None:
         axes[0].axhline(
             thesis_best, color="grey", ls="--", lw=1, label=f"thesis best {thesis_best}"
@@ -64,7 +75,8 @@ def fitness_by_mutation(
         ax.set_xlabel("generation")
         ax.set_ylabel("fitness")
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{title}: fitness per generation by mutation probability")
+    seeds = f" (mean of {n_seeds} seeds, band: lowest to highest)" if n_seeds > 1 else ""
+    fig.suptitle(f"{title}: fitness per generation by mutation probability{seeds}")
     fig.tight_layout()
     handles, names = axes[0].get_legend_handles_labels()
     fig.legend(
