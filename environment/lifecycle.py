@@ -17,9 +17,11 @@ from __future__ import annotations
 import atexit
 import ctypes
 import os
+import select
 import signal
 import subprocess
 import sys
+import time
 import weakref
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -60,6 +62,33 @@ def spawn_module(
     for name, value in (env_defaults or {}).items():
         env.setdefault(name, value)
     return subprocess.Popen([sys.executable, "-m", module, *args], env=env, **popen_kwargs)
+
+
+def read_ready_line(
+    process: subprocess.Popen,
+    timeout: float,
+    what: str,
+    stderr_text: Callable[[], str],
+    error: type[Exception] = RuntimeError,
+) -> str:
+    """Wait at most ``timeout`` s for a child's ``READY <address>`` line; returns the address.
+
+    Raises ``error`` naming ``what`` with the end of ``stderr_text()`` if the
+    child exits first or prints something else."""
+    deadline = time.monotonic() + timeout
+    line = b""
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise error(
+                f"{what} exited with code {process.returncode} on start:\n{stderr_text()[-2000:]}"
+            )
+        ready, _, _ = select.select([process.stdout], [], [], 0.2)
+        if ready:
+            line = process.stdout.readline()
+            break
+    if not line.startswith(b"READY "):
+        raise error(f"{what} did not report READY within {timeout} s (got {line!r})")
+    return line.split()[1].decode()
 
 
 def end_process(process: subprocess.Popen, timeout: float, wait_first: bool = True) -> None:

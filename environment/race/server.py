@@ -23,18 +23,22 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import select
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import asdict
 from typing import Self
 
 import numpy as np
 import zmq
 
-from environment.lifecycle import ChildRegistry, die_with_parent, end_process, spawn_module
+from environment.lifecycle import (
+    ChildRegistry,
+    die_with_parent,
+    end_process,
+    read_ready_line,
+    spawn_module,
+)
 from environment.race.transport import ServerError, request
 from environment.wire import WireError, decode, encode
 
@@ -185,25 +189,19 @@ class RaceServer:
         _LIVE.add(self)
 
     def _wait_ready(self) -> RaceServer:
-        deadline = time.monotonic() + self.startup_timeout
-        line = b""
-        while time.monotonic() < deadline:
-            if self.process.poll() is not None:
-                err = self.process.stderr.read().decode(errors="replace")[-2000:]
-                raise ServerError(
-                    f"race server exited with code {self.process.returncode} on start:\n{err}"
-                )
-            ready, _, _ = select.select([self.process.stdout], [], [], 0.2)
-            if ready:
-                line = self.process.stdout.readline()
-                break
-        if not line.startswith(b"READY "):
-            self.stop()
-            raise ServerError(
-                f"race server did not report READY within {self.startup_timeout} s (got {line!r})"
+        try:
+            self.endpoint = read_ready_line(
+                self.process, self.startup_timeout, "race server", self._stderr_text, ServerError
             )
-        self.endpoint = line.split()[1].decode()
+        except ServerError:
+            self.stop()
+            raise
         return self
+
+    def _stderr_text(self) -> str:
+        if self.process.poll() is None:
+            return ""  # still running: reading its pipe would block
+        return self.process.stderr.read().decode(errors="replace")
 
     def alive(self) -> bool:
         """Whether the server process is running."""
