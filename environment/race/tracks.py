@@ -19,7 +19,7 @@ The lateral offset ``d`` is positive to the left of the driving direction.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cache, cached_property
 
 import numpy as np
 
@@ -128,6 +128,43 @@ class Track:
         d = (rel[rows, best] * normal).sum(-1)
         s = (idx * self.spacing + along_b) % self.length
         return s, d, idx, normal
+
+    @cached_property
+    def edges(self) -> np.ndarray:
+        """(2, M, 2) the asphalt's left and right edge lines (closed polylines, metres).
+
+        Each centreline point moved by half the width along its vertex normal
+        (the mean of the normals of the two segments that meet there)."""
+        t = self.tangents
+        n = np.stack([-t[:, 1], t[:, 0]], axis=1)
+        vertex = n + np.roll(n, 1, axis=0)
+        vertex /= np.linalg.norm(vertex, axis=1, keepdims=True)
+        half = self.width / 2
+        return np.stack([self.points + half * vertex, self.points - half * vertex])
+
+    @cached_property
+    def _edge_segments(self) -> tuple[np.ndarray, np.ndarray]:
+        start = self.edges.reshape(-1, 2)
+        return start, np.roll(self.edges, -1, axis=1).reshape(-1, 2) - start
+
+    def edge_distances(
+        self, xy: np.ndarray, directions: np.ndarray, max_range: float = 200.0
+    ) -> np.ndarray:
+        """Distance from ``xy`` (2,) along each unit vector of ``directions`` (K, 2) to the
+        first asphalt edge, in metres; ``max_range`` where no edge lies within it."""
+        start, e = self._edge_segments
+        w = start - np.asarray(xy, dtype=np.float64).reshape(1, 2)
+        u = np.asarray(directions, dtype=np.float64).reshape(-1, 2)
+        # p + t u = start + f e  ->  t = (w x e) / (u x e),  f = (w x u) / (u x e)
+        ux, uy = u[:, :1], u[:, 1:]
+        denom = ux * e[:, 1] - uy * e[:, 0]
+        w_cross_e = w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]
+        w_cross_u = uy * w[:, 0] - ux * w[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = w_cross_e / denom
+            f = w_cross_u / denom
+        hit = (t >= 0) & (f >= 0) & (f <= 1)  # NaN and inf from denom == 0 fail these
+        return np.minimum(np.where(hit, t, np.inf).min(axis=1), max_range)
 
     def point_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Centreline position (N, 2) and unit tangent (N, 2) at arc length ``s`` (m)."""
