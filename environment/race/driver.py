@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from environment.race.simulator import KMH, RaceBatch
+from environment.race.simulator import KMH, CarParams, RaceBatch
+from environment.race.tracks import Track
 
 
 @dataclass(frozen=True)
@@ -28,19 +29,37 @@ class PurePursuitDriver:
 
     def act(self, batch: RaceBatch) -> np.ndarray:
         """(N, 2) actions (steering, acceleration) for every car of ``batch``."""
-        steer = np.empty(batch.num_cars)
+        actions = np.empty((batch.num_cars, 2))
         s = batch.signals()["arc_length"]
+        speed_kmh = np.abs(batch.speed) * KMH
         for k, track in enumerate(batch.tracks):
             g = batch._groups[k]
-            target, _ = track.point_at(s[g] + self.lookahead)
-            rel = target - batch.pose[g, :2]
-            h = batch.pose[g, 2]
-            fwd = rel[:, 0] * np.cos(h) + rel[:, 1] * np.sin(h)
-            left = -rel[:, 0] * np.sin(h) + rel[:, 1] * np.cos(h)
-            alpha = np.arctan2(left, fwd)
-            dist = np.hypot(fwd, left)
-            delta = np.arctan2(2 * batch.config.car.wheelbase * np.sin(alpha), dist)
-            steer[g] = delta / np.radians(batch.config.car.max_steer_deg)
-        speed = np.abs(batch.speed) * KMH
-        accel = np.clip(self.speed_gain * (self.target_speed_kmh - speed), 0.0, 1.0)
+            actions[g] = self.act_on(track, batch.pose[g], s[g], speed_kmh[g], batch.config.car)
+        return actions
+
+    def act_on(
+        self,
+        track: Track,
+        pose: np.ndarray,
+        arc_length: np.ndarray,
+        speed_kmh: np.ndarray,
+        car: CarParams | None = None,
+    ) -> np.ndarray:
+        """(N, 2) actions of cars on ``track`` at ``pose`` (N, 3), arc length and speed (N,).
+
+        The state need not come from a :class:`RaceBatch`: through SCR it is
+        :func:`environment.race.scr_sensors.pose_from_sensors`."""
+        car = car or CarParams()
+        pose = np.asarray(pose, dtype=np.float64).reshape(-1, 3)
+        target, _ = track.point_at(np.asarray(arc_length, dtype=np.float64) + self.lookahead)
+        rel = target - pose[:, :2]
+        h = pose[:, 2]
+        fwd = rel[:, 0] * np.cos(h) + rel[:, 1] * np.sin(h)
+        left = -rel[:, 0] * np.sin(h) + rel[:, 1] * np.cos(h)
+        alpha = np.arctan2(left, fwd)
+        dist = np.hypot(fwd, left)
+        delta = np.arctan2(2 * car.wheelbase * np.sin(alpha), dist)
+        steer = delta / np.radians(car.max_steer_deg)
+        speed_kmh = np.asarray(speed_kmh, dtype=np.float64)
+        accel = np.clip(self.speed_gain * (self.target_speed_kmh - speed_kmh), 0.0, 1.0)
         return np.stack([np.clip(steer, -1.0, 1.0), accel], axis=1)
