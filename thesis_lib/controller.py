@@ -349,15 +349,22 @@ class BatchedPolicyEvaluator:
 
 def _run_episode(env, weights: np.ndarray, cnn, config: PolicyEvaluationConfig, track: str):
     """One race of one controller on a Gymnasium env (local or remote); returns its info."""
+    obs, info = env.reset(seed=0, options={"track": track})
+    return _drive(env, obs, info, weights, cnn, config)
+
+
+def _drive(env, obs, info, weights: np.ndarray, cnn, config: PolicyEvaluationConfig) -> dict:
+    """``config.episode_steps`` control steps of one controller from ``obs``; the last info."""
     controller = ElmanController(n_controllers=1)
     controller.load_population(torch.as_tensor(weights[None, :]))
     controller.reset()
-    obs, info = env.reset(seed=0, options={"track": track})
     with torch.inference_mode():
         for _ in range(int(config.episode_steps)):
             features = cnn_features(cnn, obs[None], config.normalise_features, config.channels_last)
             action = control_mapping(controller(features).numpy())[0]
             obs, _, _, _, info = env.step(action)
+            if info.get("race_over"):  # an SCR server ended the race early
+                break
     return info
 
 
@@ -385,6 +392,42 @@ def evaluate_controller_env(
             float(race_fitness(_run_episode(env, w, cnn, config, track))) for track in config.tracks
         ]
     return min(fitness)
+
+
+def evaluate_controller_scr(
+    weights: Sequence[float] | np.ndarray,
+    cnn: CNNCompressor,
+    host: str = "127.0.0.1",
+    port: int = 3001,
+    config: PolicyEvaluationConfig = PolicyEvaluationConfig(),
+    timeout: float = 5.0,
+    **env_options: Any,
+) -> dict:
+    """One controller's race on any SCR server with vision, e.g. notebook 02's best one.
+
+    The server is the kit's own (``python -m environment.race.scr --vision``,
+    :class:`~environment.race.scr.ScrServer`) or a real TORCS with the SCR and
+    vision patches; its track is the server's. ``config.episode_steps``
+    control steps of :class:`~environment.race.scr_client.ScrRaceEnv`
+    (``env_options`` go to it, e.g. ``speed_limit_kmh=10`` for a real TORCS,
+    which has no governor). Returns the last ``info`` (distance, damage,
+    max_velocity, control_change, sensors) with ``fitness``, the Section 7.5
+    objective of the race.
+    """
+    from environment.race.scr_client import ScrRaceEnv
+
+    w = _check_population(weights)[0]
+    cnn = prepare_cnn(cnn, config.channels_last)
+    env = ScrRaceEnv(
+        host, port, vision=True, episode_steps=config.episode_steps, timeout=timeout, **env_options
+    )
+    try:
+        with torch_threads(config.threads):
+            obs, info = env.reset()
+            info = _drive(env, obs, info, w, cnn, config)
+    finally:
+        env.close()
+    return {**info, "fitness": float(race_fitness(info))}
 
 
 class RemotePolicyEvaluator:
