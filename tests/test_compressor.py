@@ -198,3 +198,36 @@ def test_without_the_last_relu_features_match_the_network_without_relu_4(images)
         torch.testing.assert_close(variant[k], expected, rtol=1e-5, atol=1e-5)
     objective = CompressorObjective(images, final_relu=False)
     assert objective(population).shape == (4,)
+
+
+def test_a_score_function_replaces_the_section_7_2_objective(images):
+    population = np.random.default_rng(4).uniform(-1.5, 1.5, (3, N_PARAMETERS))
+    seen = []
+
+    def mean_plus_min(features):
+        seen.append(features.shape)
+        return float(discrimination_fitness(torch.as_tensor(features)[None])[0])
+
+    same = CompressorObjective(images, score=mean_plus_min)(population)
+    assert np.allclose(same, CompressorObjective(images)(population))
+    assert seen == [(images.shape[0], 3)] * 3  # once per individual, raw (n_images, 3)
+    raw = batched_features(population, images).double().numpy()
+    norms = CompressorObjective(images, score=lambda f: np.linalg.norm(f))(population)
+    assert np.allclose(norms, np.linalg.norm(raw, axis=(1, 2)))  # not normalised
+    with pytest.raises(TypeError, match="score must be a function"):
+        CompressorObjective(images, score=1.0)
+
+
+def test_run_variant_takes_hyperparameters_and_objective_settings_by_name(images):
+    from thesis_lib.compressor import run_variant
+    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
+
+    hp = NeuroevolutionHyperparameters(population_size=6, tournament_size=2, generations=1)
+    run = run_variant(images, hp, elitism=1, init_scheme="gaussian")
+    assert run.hyperparameters == hp.replace(elitism=1, init_scheme="gaussian")
+    flat = run_variant(images, hp, score=lambda features: 0.5)
+    assert flat.best_fitness == 0.5 and flat.hyperparameters == hp
+    with pytest.raises(ValueError, match=r"unknown setting\(s\) \['elitsm'\]"):
+        run_variant(images, hp, elitsm=1)
+    with pytest.raises(ValueError, match="tournament_size"):
+        run_variant(images, hp, tournament_size=50)  # refused before anything runs

@@ -326,3 +326,30 @@ def test_a_failed_or_killed_grid_worker_is_reported_and_the_other_run_stopped(cn
     killer.join(timeout=5)
     time.sleep(0.5)
     assert _spawned_children() == []
+
+
+def test_variant_settings_reach_the_ga_the_evaluation_and_the_car():
+    from environment.race.simulator import CarParams
+    from thesis_lib.controller import variant_settings
+
+    hp = NeuroevolutionHyperparameters(population_size=4, tournament_size=2, generations=1)
+    new_hp, config = variant_settings(
+        hp, SHORT, elitism=1, normalise_features=False, runoff_drag=0.0
+    )
+    assert new_hp == hp.replace(elitism=1)
+    assert config.normalise_features is False and config.episode_steps == SHORT.episode_steps
+    assert config.race_config().car == CarParams(runoff_drag=0.0)
+    assert variant_settings(hp, SHORT) == (hp, SHORT)
+    with pytest.raises(ValueError, match=r"unknown setting\(s\) \['runof_drag'\]"):
+        variant_settings(hp, SHORT, runof_drag=0.0)
+    with pytest.raises(ValueError, match="episode_steps"):
+        variant_settings(hp, SHORT, episode_steps=0)
+
+
+def test_run_variant_runs_algorithm_2_with_the_change(cnn):
+    from thesis_lib.controller import run_variant
+
+    hp = NeuroevolutionHyperparameters(population_size=4, tournament_size=2, generations=1)
+    run = run_variant(cnn, hp, SHORT, elitism=1, episode_steps=6)
+    assert run.hyperparameters == hp.replace(elitism=1)
+    assert run.generation_best_fitness[1] >= run.generation_best_fitness[0]

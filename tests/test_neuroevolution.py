@@ -236,3 +236,21 @@ def test_the_seed_spread_of_the_best_fitness():
     assert spread.loc[0.2, "mean best"] == pytest.approx(0.95)
     assert spread.loc[0.2, "sd"] == pytest.approx(np.std([0.9, 1.0], ddof=1))
     assert (spread.loc[0.5, "lowest"], spread.loc[0.5, "highest"]) == (0.7, 0.8)
+
+
+def test_compare_runs_sets_runs_side_by_side(objective):
+    from thesis_lib.neuroevolution import compare_runs
+
+    runs = {
+        "plain": neuroevolution(N_PARAMETERS, objective, TINY, progress=False),
+        "elitism": neuroevolution(N_PARAMETERS, objective, TINY.replace(elitism=1), progress=False),
+    }
+    table = compare_runs(runs)
+    assert list(table.index) == ["plain", "elitism"]
+    assert table.loc["elitism", "largest fall of max"] == 0.0  # elitism: the max never falls
+    for name, run in runs.items():
+        frame = run.logbook_frame()
+        assert table.loc[name, "best fitness"] == round(run.best_fitness, 4)
+        assert table.loc[name, "final mean"] == round(frame["mean"].iloc[-1], 4)
+        assert table.loc[name, "evaluations"] == frame["nevals"].sum()
+    assert NeuroevolutionHyperparameters.field_names() >= {"elitism", "tournament_size", "seed"}

@@ -49,7 +49,7 @@ than a random one, with bit-identical fitness. The flat layout is that of
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -272,15 +272,20 @@ def compressor_fitness(
     images: torch.Tensor,
     chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
     final_relu: bool = True,
+    score: Callable[[np.ndarray], float] | None = None,
 ) -> np.ndarray:
     """Fitness of every row of a ``(N, 993)`` population on ``images``: ``(N,)`` float64.
 
     The batched objective used by Algorithm 1 for the compressor; wrap it as
     ``BatchedEvaluator(CompressorObjective(images))`` or use
-    :class:`CompressorObjective` directly.
+    :class:`CompressorObjective` directly. ``score`` replaces the Section 7.2 objective:
+    it is called once per individual with that network's raw ``(n_images, 3)`` features
+    (float64, not normalised) and returns its fitness.
     """
     features = batched_features(population, images, chunk_elements, final_relu)
-    return discrimination_fitness(features).numpy()
+    if score is None:
+        return discrimination_fitness(features).numpy()
+    return np.array([float(score(f)) for f in features.double().numpy()], dtype=np.float64)
 
 
 def single_features(vector: Sequence[float] | np.ndarray, images: torch.Tensor) -> torch.Tensor:
@@ -310,6 +315,9 @@ class CompressorObjective:
     L2-normalised features are non-negative unit vectors, whose best arrangement
     scores about 1.0 (:func:`fitness_ceiling`), below the thesis's reported 1.30;
     without the last ReLU the same GA reaches about 1.4 (notebook 01).
+
+    ``score`` swaps the Section 7.2 objective for another one (see
+    :func:`compressor_fitness`); the default ``None`` is the thesis's.
     """
 
     def __init__(
@@ -317,6 +325,7 @@ class CompressorObjective:
         images: np.ndarray | torch.Tensor,
         chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
         final_relu: bool = True,
+        score: Callable[[np.ndarray], float] | None = None,
     ):
         tensor = torch.as_tensor(images)
         self.images = images_to_tensor(tensor) if tensor.dtype == torch.uint8 else tensor.float()
@@ -324,11 +333,16 @@ class CompressorObjective:
             raise ValueError(
                 f"need at least 2 images shaped (n, 1, H, W) or (n, H, W); got {tuple(self.images.shape)}"
             )
+        if score is not None and not callable(score):
+            raise TypeError(f"score must be a function of the features, got {type(score).__name__}")
         self.chunk_elements = chunk_elements
         self.final_relu = final_relu
+        self.score = score
 
     def __call__(self, population: np.ndarray) -> np.ndarray:
-        return compressor_fitness(population, self.images, self.chunk_elements, self.final_relu)
+        return compressor_fitness(
+            population, self.images, self.chunk_elements, self.final_relu, self.score
+        )
 
     def features(self, vector: np.ndarray) -> np.ndarray:
         """L2-normalised features ``(n_images, 3)`` of one individual (Figure 7.3)."""
@@ -387,6 +401,41 @@ def run_mutation_sweep(
         ),
         checkpoint_dir,
     )
+
+
+def run_variant(
+    images: np.ndarray | torch.Tensor,
+    hyperparameters: Any,
+    *,
+    progress: bool = False,
+    **changes: Any,
+) -> Any:
+    """One NEUROEVOLUTION run of the compressor with some settings changed, each given
+    by name, for the exercises of notebook 01: a field of
+    :class:`~thesis_lib.neuroevolution.NeuroevolutionHyperparameters`
+    (``tournament_size=2``, ``elitism=1``, ``init_scheme="gaussian"``, ``seed=3``) or an
+    objective setting of :class:`CompressorObjective` (``final_relu=False``, or
+    ``score=fn`` with ``fn(features) -> float`` scoring one network's raw
+    ``(n_images, 3)`` features). A misspelt name or a bad value raises ``ValueError``
+    before anything runs. No checkpoint is written: these runs are short. Returns the
+    :class:`~thesis_lib.neuroevolution.NeuroevolutionResult`.
+    """
+    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters, neuroevolution
+
+    objective_names = {"final_relu", "score"}
+    hp_names = NeuroevolutionHyperparameters.field_names()
+    unknown = sorted(set(changes) - hp_names - objective_names)
+    if unknown:
+        raise ValueError(
+            f"unknown setting(s) {unknown}. Hyperparameters: {sorted(hp_names)}; "
+            f"objective settings: {sorted(objective_names)}"
+        )
+    objective = CompressorObjective(
+        images, **{k: v for k, v in changes.items() if k in objective_names}
+    )
+    hp = hyperparameters.replace(**{k: v for k, v in changes.items() if k in hp_names})
+    label = ", ".join(f"{k}={v}" for k, v in sorted(changes.items())) or "baseline"
+    return neuroevolution(N_PARAMETERS, objective, hp, progress=progress, description=label)
 
 
 def save_compressor(vector: np.ndarray, path: str | Path) -> Path:

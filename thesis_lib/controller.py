@@ -60,7 +60,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from environment.race.simulator import RaceBatch, RaceConfig
+from environment.race.simulator import CarParams, RaceBatch, RaceConfig
 from thesis_lib.compressor import images_to_tensor, normalise_features
 from thesis_lib.flat_params import model_to_vector, vector_to_model
 from thesis_lib.networks import CNNCompressor, ElmanController
@@ -600,6 +600,53 @@ def policy_search_neuroevolution(
         progress=progress,
         description=description,
     )
+
+
+def variant_settings(
+    hyperparameters: NeuroevolutionHyperparameters, config: PolicyEvaluationConfig, **changes: Any
+) -> tuple[NeuroevolutionHyperparameters, PolicyEvaluationConfig]:
+    """``hyperparameters`` and ``config`` with ``changes``, each a setting given by name: a
+    field of :class:`~thesis_lib.neuroevolution.NeuroevolutionHyperparameters`
+    (``elitism=1``, ``tournament_size=1``), of :class:`PolicyEvaluationConfig`
+    (``normalise_features=False``, ``episode_steps=60``) or of the car of every race,
+    :class:`~environment.race.simulator.CarParams` (``runoff_drag=0.0``). Raises
+    ``ValueError`` for any other name or an invalid value, before anything runs."""
+    hp_names = NeuroevolutionHyperparameters.field_names()
+    config_names = {f.name for f in dataclasses.fields(PolicyEvaluationConfig)}
+    car_names = {f.name for f in dataclasses.fields(CarParams)}
+    unknown = sorted(set(changes) - hp_names - config_names - car_names)
+    if unknown:
+        raise ValueError(
+            f"unknown setting(s) {unknown}. Hyperparameters: {sorted(hp_names)}; "
+            f"evaluation (PolicyEvaluationConfig): {sorted(config_names)}; "
+            f"car (CarParams): {sorted(car_names)}"
+        )
+    hp = hyperparameters.replace(**{k: v for k, v in changes.items() if k in hp_names})
+    evaluation = {k: v for k, v in changes.items() if k in config_names}
+    car = {k: v for k, v in changes.items() if k in car_names}
+    if car:
+        overrides = {**config.race_overrides, **evaluation.get("race_overrides", {})}
+        overrides["car"] = dataclasses.replace(overrides.get("car", CarParams()), **car)
+        evaluation["race_overrides"] = overrides
+    changed = config.replace(**evaluation)
+    changed.race_config()  # raises now for a bad race setting
+    return hp, changed
+
+
+def run_variant(
+    cnn: CNNCompressor,
+    hyperparameters: NeuroevolutionHyperparameters,
+    config: PolicyEvaluationConfig,
+    *,
+    progress: bool = False,
+    **changes: Any,
+) -> NeuroevolutionResult:
+    """One run of Algorithm 2 with some settings changed (:func:`variant_settings`), for the
+    exercises of notebook 02: ``run_variant(cnn, hp, config, elitism=1)``. No checkpoint is
+    written: meant for short runs."""
+    hp, changed = variant_settings(hyperparameters, config, **changes)
+    label = ", ".join(f"{k}={v}" for k, v in sorted(changes.items())) or "baseline"
+    return policy_search_neuroevolution(cnn, hp, changed, progress=progress, description=label)
 
 
 def evaluation_fingerprint(cnn: CNNCompressor, config: PolicyEvaluationConfig) -> str:

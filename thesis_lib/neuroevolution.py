@@ -42,7 +42,7 @@ import json
 import multiprocessing
 import random
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol, Self
@@ -211,6 +211,11 @@ class NeuroevolutionHyperparameters:
     def replace(self, **changes: Any) -> NeuroevolutionHyperparameters:
         return dataclasses.replace(self, **changes)
 
+    @classmethod
+    def field_names(cls) -> frozenset[str]:
+        """The names :meth:`replace` accepts (for the ``run_variant`` functions' checks)."""
+        return frozenset(f.name for f in dataclasses.fields(cls))
+
     def initialisation_description(self) -> str:
         """One sentence naming the initialisation scheme, for notebooks and tables."""
         if self.init_scheme == "uniform":
@@ -355,6 +360,29 @@ class NeuroevolutionResult:
 def logbook_frame(logbook: tools.Logbook) -> pd.DataFrame:
     frame = pd.DataFrame(list(logbook), columns=list(LOGBOOK_FIELDS))
     return frame.set_index("gen")
+
+
+def compare_runs(runs: Mapping[str, NeuroevolutionResult], digits: int = 4) -> pd.DataFrame:
+    """One row per named run, for setting runs side by side (the exercises of notebooks 01
+    and 02): the best fitness ever found and the generation whose population held it, the
+    last generation's max and mean, the largest fall of the max from one generation to the
+    next (0 when it never falls, as with elitism) and the fitness evaluations used."""
+    rows = []
+    for name, run in runs.items():
+        frame = run.logbook_frame()
+        falls = -np.diff(frame["max"].to_numpy())
+        rows.append(
+            {
+                "run": name,
+                "best fitness": run.best_fitness,
+                "generation of best": int(np.argmax(run.generation_best_fitness)),
+                "final max": float(frame["max"].iloc[-1]),
+                "final mean": float(frame["mean"].iloc[-1]),
+                "largest fall of max": float(max(falls.max(initial=0.0), 0.0)),
+                "evaluations": int(frame["nevals"].sum()),
+            }
+        )
+    return pd.DataFrame(rows).set_index("run").round(digits)
 
 
 # --------------------------------------------------------------------------- checkpoints
