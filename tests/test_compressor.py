@@ -231,3 +231,17 @@ def test_run_variant_takes_hyperparameters_and_objective_settings_by_name(images
         run_variant(images, hp, elitsm=1)
     with pytest.raises(ValueError, match="tournament_size"):
         run_variant(images, hp, tournament_size=50)  # refused before anything runs
+
+
+def test_separation_describes_how_an_individual_spreads_the_images(images):
+    objective = CompressorObjective(images)
+    vector = np.random.default_rng(6).uniform(-1.5, 1.5, N_PARAMETERS)
+    summary = objective.separation(vector, close=0.1)
+    unit = objective.features(vector)
+    distances = pdist(unit)
+    assert summary["fitness"] == pytest.approx(objective(vector[None])[0], rel=1e-6)
+    assert summary["min distance"] == pytest.approx(distances.min(), abs=1e-6)
+    assert summary["pairs closer than 0.1"] == int((distances < 0.1).sum())
+    assert summary["images at zero"] == int((np.abs(unit).sum(axis=1) == 0).sum())
+    all_zero = objective.separation(np.zeros(N_PARAMETERS))
+    assert all_zero["images at zero"] == len(unit) and all_zero["fitness"] == 0.0

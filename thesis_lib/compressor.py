@@ -351,6 +351,21 @@ class CompressorObjective:
         )
         return normalise_features(raw[0]).numpy()
 
+    def separation(self, vector: np.ndarray, close: float = 0.05) -> dict[str, float]:
+        """How one individual spreads the images (the clusters of Figure 7.3): its Section 7.2
+        fitness, the mean and the smallest distance between its normalised features, how many
+        images it maps to the zero vector, and how many pairs lie closer than ``close``."""
+        unit = self.features(vector)
+        rows, cols = np.triu_indices(len(unit), k=1)
+        distances = np.linalg.norm(unit[rows] - unit[cols], axis=1)
+        return {
+            "fitness": float(discrimination_fitness(torch.as_tensor(unit)[None])[0]),
+            "mean distance": float(distances.mean()),
+            "min distance": float(distances.min()),
+            "images at zero": int((np.linalg.norm(unit, axis=1) == 0).sum()),
+            f"pairs closer than {close:g}": int((distances < close).sum()),
+        }
+
 
 # --------------------------------------------------------------------------- experiment helpers
 

@@ -378,7 +378,7 @@ def compare_runs(runs: Mapping[str, NeuroevolutionResult], digits: int = 4) -> p
                 "generation of best": int(np.argmax(run.generation_best_fitness)),
                 "final max": float(frame["max"].iloc[-1]),
                 "final mean": float(frame["mean"].iloc[-1]),
-                "largest fall of max": float(max(falls.max(initial=0.0), 0.0)),
+                "largest fall of max": max(0.0, float(falls.max(initial=0.0))),
                 "evaluations": int(frame["nevals"].sum()),
             }
         )
