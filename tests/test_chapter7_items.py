@@ -88,3 +88,45 @@ def test_figure_7_2_at_the_thesis_scale_reports_the_seed_spread(tmp_path):
     assert meta["verdict"].endswith("A note.")
     save_figure_7_2(sweeps, sweep_summary(sweeps), 1, 1.006, tmp_path, None)
     assert status(tmp_path, "figure_7_2") == "differs"  # seed 1's best is 1.10
+
+
+def test_the_grid_tables_of_notebook_02():
+    from thesis_lib.tables import figure_7_4_comparison, grid_wall_times
+
+    def run(best):
+        frame = pd.DataFrame({"max": [100.0, 240.0, best], "mean": [50.0, 90.0, 100.0]})
+        return SimpleNamespace(
+            best_fitness=best,
+            generation_best_fitness=list(frame["max"]),
+            logbook_frame=lambda: frame.assign(nevals=96),
+            hyperparameters=SimpleNamespace(generations=2),
+            wall_time_s=30.0,
+        )
+
+    runs = {(0.02, 2): run(260.0), (0.20, 10): run(245.0)}
+    wall = grid_wall_times(runs)
+    assert wall["evaluations"].tolist() == [288, 288] and wall["seconds / generation"][0] == 10.0
+    table = figure_7_4_comparison(runs, driver_fitness=275.0, threshold=250.0).set_index(
+        ["mutpb α3", "tournament α1"]
+    )
+    assert table.loc[(0.02, 2), "kit first gen ≥ threshold"] == 2
+    assert table.loc[(0.20, 10), "kit first gen ≥ threshold"] == "not reached"
+    assert table.loc[(0.02, 2), "kit first gen ≥ 90% driver"] == 2  # 247.5
+    assert table.loc[(0.20, 10), "kit / driver"] == round(245 / 275, 3)
+    assert table.loc[(0.20, 10), "thesis best"] != "-"  # the thesis ran this configuration
+
+
+def test_notebook_02_loads_the_named_compressor_or_evolves_a_small_one(tmp_path, capsys):
+    from thesis_lib.compressor import (
+        N_PARAMETERS,
+        load_or_evolve_compressor,
+        save_compressor,
+    )
+
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_or_evolve_compressor(tmp_path / "missing.pt", tmp_path)
+    saved = save_compressor(np.linspace(-1, 1, N_PARAMETERS), tmp_path / "mine.pt")
+    cnn, origin = load_or_evolve_compressor(saved, tmp_path)
+    assert origin == str(saved) and sum(p.numel() for p in cnn.parameters()) == N_PARAMETERS
+    cnn, origin = load_or_evolve_compressor(None, tmp_path / "empty")
+    assert "evolved here" in origin and "NOTE" in capsys.readouterr().out

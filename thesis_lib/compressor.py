@@ -483,6 +483,51 @@ def load_compressor(path: str | Path) -> CNNCompressor:
     return model
 
 
+def load_or_evolve_compressor(
+    path: str | Path | None, results_dir: str | Path, seed: int = 0
+) -> tuple[CNNCompressor, str]:
+    """The frozen compressor notebook 02 drives with, and where it came from.
+
+    ``path`` names a ``.pt`` / ``.npy`` compressor (``FileNotFoundError`` if it does not
+    exist). None: notebook 01's ``best_cnn.pt`` in ``results_dir``, or, when notebook 01
+    has not run, a small compressor evolved here (population 20, 5 generations,
+    mutation probability 0.20) and saved as ``rnn_fallback_cnn.pt``, with a note saying so.
+    """
+    import json
+
+    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
+
+    results_dir = Path(results_dir)
+    source = Path(path) if path is not None else results_dir / BEST_CNN_FILE
+    if source.is_file():
+        meta = source.with_suffix(".json")
+        if meta.is_file():
+            info = json.loads(meta.read_text())
+            print(
+                f"compressor {source.name}: fitness {info['fitness']:.3f} (budget "
+                f"{info['budget']}, mutation probability {info['mutation_probability']})"
+            )
+        return load_compressor(source), str(source)
+    if path is not None:
+        raise FileNotFoundError(
+            f"cnn_path = {str(path)!r} does not exist; give a .pt or .npy compressor"
+        )
+    from thesis_lib.data.images import synthetic_road_images, training_images
+
+    print(
+        f"NOTE: no {BEST_CNN_FILE} in {results_dir} (run notebook 01 first for a proper one).\n"
+        "Evolving a small compressor here: population 20, 5 generations, mutation probability 0.20."
+    )
+    try:
+        images = training_images()
+    except FileNotFoundError:
+        images = synthetic_road_images(40, seed=seed)
+    hp = NeuroevolutionHyperparameters.cnn_thesis(population_size=20, generations=5)
+    small = run_mutation_sweep(images, hp, [0.20], seed=seed)[0.20]
+    fallback = save_compressor(small.best_individual, results_dir / "rnn_fallback_cnn.pt")
+    return load_compressor(fallback), f"{fallback} (evolved here, fitness {small.best_fitness:.3f})"
+
+
 def fitness_ceiling(
     n_images: int = 40, dims: int = 3, restarts: int = 3, steps: int = 2000, seed: int = 0
 ) -> float:

@@ -439,3 +439,57 @@ def best_fitness_by_mutation(
             row["kit / ceiling"] = float(best[mutpb]) / ceiling
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def grid_wall_times(runs: Mapping[tuple[float, int], Any]) -> pd.DataFrame:
+    """Notebook 02's grid: generations, evaluations and wall time per (α3, α1) run."""
+    rows = []
+    for (mutpb, tournament), r in runs.items():
+        generations = r.hyperparameters.generations
+        rows.append(
+            {
+                "mutpb α3": mutpb,
+                "tournament α1": tournament,
+                "generations": generations,
+                "evaluations": int(r.logbook_frame()["nevals"].sum()),
+                "run seconds": round(r.wall_time_s, 1),
+                "seconds / generation": round(r.wall_time_s / (generations + 1), 2),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def _first_generation_above(frame: pd.DataFrame, level: float) -> int | str:
+    hits = frame.index[frame["max"] >= level]
+    return int(hits[0]) if len(hits) else "not reached"
+
+
+def figure_7_4_comparison(
+    runs: Mapping[tuple[float, int], Any], driver_fitness: float, threshold: float
+) -> pd.DataFrame:
+    """Section 7.6.2's numbers beside the kit's, per (α3, α1): best fitness and when it
+    was found, the first generations above ``threshold`` and above 90 % of the built-in
+    driver, the final maximum, and the ratio to the driver."""
+    from thesis_lib.registry import figure_7_4_thesis_rows
+
+    thesis = figure_7_4_thesis_rows()
+    rows = []
+    for key, r in runs.items():
+        frame = r.logbook_frame()
+        best, generation, note = thesis.get(key, ("-", "-", "not run in the thesis"))
+        rows.append(
+            {
+                "mutpb α3": key[0],
+                "tournament α1": key[1],
+                "kit best": round(r.best_fitness, 1),
+                "kit gen of best": int(np.argmax(r.generation_best_fitness)),
+                "kit first gen ≥ threshold": _first_generation_above(frame, threshold),
+                "kit first gen ≥ 90% driver": _first_generation_above(frame, 0.9 * driver_fitness),
+                "kit final max": round(float(frame["max"].iloc[-1]), 1),
+                "kit / driver": round(r.best_fitness / driver_fitness, 3),
+                "thesis best": best,
+                "thesis gen of best": generation,
+                "thesis note": note,
+            }
+        )
+    return pd.DataFrame(rows)
