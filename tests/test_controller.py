@@ -353,3 +353,30 @@ def test_run_variant_runs_algorithm_2_with_the_change(cnn):
     run = run_variant(cnn, hp, SHORT, elitism=1, episode_steps=6)
     assert run.hyperparameters == hp.replace(elitism=1)
     assert run.generation_best_fitness[1] >= run.generation_best_fitness[0]
+
+
+def test_a_replay_reports_its_check_the_driver_ratio_and_the_asphalt():
+    from thesis_lib.controller import ControllerRun
+
+    terms = {
+        t: {"distance": 250.0, "collisions": 0.0, "ever_off_track": off}
+        for t, off in (("track_a", 0.0), ("track_b", 3.0))
+    }
+    run = ControllerRun(
+        tracks=("track_a", "track_b"),
+        fitness=240.0,
+        track_fitness={"track_a": 250.0, "track_b": 240.0},
+        terms=terms,
+        poses={},
+        frames={},
+        actions={"track_a": np.zeros((500, 2)), "track_b": np.zeros((500, 2))},
+        outputs={},
+    )
+    assert not run.stays_on_track
+    text = run.summary(ga_fitness=240.0, driver_fitness=300.0)
+    assert "identical" in text and "80% of the built-in driver" in text
+    assert "off the asphalt (of 500): track_a 0, track_b 3" in text
+    assert "DIFFERENT by +1.00e+00" in run.summary(239.0, 300.0)
+    table = run.terms_table()
+    assert table["track"].tolist() == ["track_a", "track_b"]
+    assert table["fitness"].tolist() == [250.0, 240.0]

@@ -57,6 +57,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import torch
 import torch.nn.functional as F
 
@@ -521,6 +522,40 @@ class ControllerRun:
     def paths(self) -> list[np.ndarray]:
         """``(S+1, 2)`` positions per track, in ``tracks`` order (for ``figure_5_2``)."""
         return [self.poses[t][:, :2] for t in self.tracks]
+
+    @property
+    def stays_on_track(self) -> bool:
+        """No control step on any track ended off the asphalt."""
+        return all(self.terms[t]["ever_off_track"] == 0 for t in self.tracks)
+
+    def terms_table(self) -> pd.DataFrame:
+        """One row per track: the Section 7.5 terms, the off-track counts and the fitness."""
+        table = pd.DataFrame(self.terms).T.assign(fitness=pd.Series(self.track_fitness))
+        return table.reset_index(names="track")
+
+    def summary(self, ga_fitness: float, driver_fitness: float) -> str:
+        """What to check in a replay: that it reproduces the GA's fitness, how it compares
+        with the built-in driver, whether it stays on the asphalt, and the wall contacts."""
+        same = self.fitness == ga_fitness
+        check = (
+            "identical"
+            if same
+            else f"DIFFERENT by {self.fitness - ga_fitness:+.2e} (the race is chaotic; float "
+            "rounding on this machine differs between batch sizes)"
+        )
+        steps = len(next(iter(self.actions.values())))
+        off = ", ".join(f"{t} {int(self.terms[t]['ever_off_track'])}" for t in self.tracks)
+        hits = ", ".join(f"{t} {int(self.terms[t]['collisions'])}" for t in self.tracks)
+        where = (
+            "stays on the asphalt on both tracks"
+            if self.stays_on_track
+            else f"control steps ending off the asphalt (of {steps}): {off}"
+        )
+        return (
+            f"replay fitness {self.fitness:.4f} vs GA fitness {ga_fitness:.4f}: {check}\n"
+            f"fitness {self.fitness:.1f} (min over tracks), {self.fitness / driver_fitness:.0%} of "
+            f"the built-in driver; {where}; wall contacts (physics steps): {hits}"
+        )
 
 
 def evaluate_single(
