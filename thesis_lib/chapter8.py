@@ -44,6 +44,7 @@ from thesis_lib.data.experience import (
 )
 from thesis_lib.rcnfq import FitHistory, RCNFQHyperparameters, preset
 from thesis_lib.rcnfq_online import OnlineConfig, OnlineRun, SideFit, run_online
+from thesis_lib.variants import settings_label, split_settings
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO_ROOT / "data" / "experience_tuples"
@@ -212,14 +213,14 @@ def variant_config(config: OnlineConfig, **changes: Any) -> OnlineConfig:
     a fit hyperparameter is set in every loop fit (``wiring="published"``,
     ``sampling="bootstrap"``, ``dropout=0``). Raises ``ValueError`` for any other name
     or an invalid value, before anything runs."""
-    unknown = sorted(set(changes) - _LOOP_FIELDS - _FIT_FIELDS)
-    if unknown:
-        raise ValueError(
-            f"unknown setting(s) {unknown}. Loop settings (OnlineConfig): "
-            f"{sorted(_LOOP_FIELDS)}; fit settings (RCNFQHyperparameters): {sorted(_FIT_FIELDS)}"
-        )
-    loop = {k: v for k, v in changes.items() if k in _LOOP_FIELDS}
-    fit = {k: v for k, v in changes.items() if k in _FIT_FIELDS}
+    split = split_settings(
+        changes,
+        {
+            "Loop settings (OnlineConfig)": _LOOP_FIELDS,
+            "fit settings (RCNFQHyperparameters)": _FIT_FIELDS,
+        },
+    )
+    loop, fit = split.values()
     if fit:
         loop["fit_overrides"] = {**config.fit_overrides, **loop.get("fit_overrides", {}), **fit}
     changed = replace(config, **loop)
@@ -230,10 +231,7 @@ def variant_config(config: OnlineConfig, **changes: Any) -> OnlineConfig:
 
 def variant_name(**changes: Any) -> str:
     """A folder name for ``changes``: ``"baseline"``, or e.g. ``"softmax_temperature=0.1"``."""
-    if not changes:
-        return "baseline"
-    text = ",".join(f"{k}={v}" for k, v in sorted(changes.items()))
-    return re.sub(r"[^A-Za-z0-9_.,=+-]", "_", text)
+    return re.sub(r"[^A-Za-z0-9_.,=+-]", "_", settings_label(changes).replace(", ", ","))
 
 
 def run_variant(

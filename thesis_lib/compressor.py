@@ -436,21 +436,20 @@ def run_variant(
     :class:`~thesis_lib.neuroevolution.NeuroevolutionResult`.
     """
     from thesis_lib.neuroevolution import NeuroevolutionHyperparameters, neuroevolution
+    from thesis_lib.variants import settings_label, split_settings
 
-    objective_names = {"final_relu", "score"}
-    hp_names = NeuroevolutionHyperparameters.field_names()
-    unknown = sorted(set(changes) - hp_names - objective_names)
-    if unknown:
-        raise ValueError(
-            f"unknown setting(s) {unknown}. Hyperparameters: {sorted(hp_names)}; "
-            f"objective settings: {sorted(objective_names)}"
-        )
-    objective = CompressorObjective(
-        images, **{k: v for k, v in changes.items() if k in objective_names}
+    split = split_settings(
+        changes,
+        {
+            "Hyperparameters": NeuroevolutionHyperparameters.field_names(),
+            "objective settings": {"final_relu", "score"},
+        },
     )
-    hp = hyperparameters.replace(**{k: v for k, v in changes.items() if k in hp_names})
-    label = ", ".join(f"{k}={v}" for k, v in sorted(changes.items())) or "baseline"
-    return neuroevolution(N_PARAMETERS, objective, hp, progress=progress, description=label)
+    objective = CompressorObjective(images, **split["objective settings"])
+    hp = hyperparameters.replace(**split["Hyperparameters"])
+    return neuroevolution(
+        N_PARAMETERS, objective, hp, progress=progress, description=settings_label(changes)
+    )
 
 
 def save_compressor(vector: np.ndarray, path: str | Path) -> Path:

@@ -72,6 +72,7 @@ from thesis_lib.neuroevolution import (
 )
 from thesis_lib.objective import race_fitness
 from thesis_lib.sweep import plan_runs, run_in_workers, run_sequentially
+from thesis_lib.variants import settings_label, split_settings
 
 N_PARAMETERS = ElmanController.parameters_per_controller()
 """Length of one flat RNN controller vector (33, Section 7.3)."""
@@ -646,19 +647,19 @@ def variant_settings(
     (``normalise_features=False``, ``episode_steps=60``) or of the car of every race,
     :class:`~environment.race.simulator.CarParams` (``runoff_drag=0.0``). Raises
     ``ValueError`` for any other name or an invalid value, before anything runs."""
-    hp_names = NeuroevolutionHyperparameters.field_names()
-    config_names = {f.name for f in dataclasses.fields(PolicyEvaluationConfig)}
-    car_names = {f.name for f in dataclasses.fields(CarParams)}
-    unknown = sorted(set(changes) - hp_names - config_names - car_names)
-    if unknown:
-        raise ValueError(
-            f"unknown setting(s) {unknown}. Hyperparameters: {sorted(hp_names)}; "
-            f"evaluation (PolicyEvaluationConfig): {sorted(config_names)}; "
-            f"car (CarParams): {sorted(car_names)}"
-        )
-    hp = hyperparameters.replace(**{k: v for k, v in changes.items() if k in hp_names})
-    evaluation = {k: v for k, v in changes.items() if k in config_names}
-    car = {k: v for k, v in changes.items() if k in car_names}
+    split = split_settings(
+        changes,
+        {
+            "Hyperparameters": NeuroevolutionHyperparameters.field_names(),
+            "evaluation (PolicyEvaluationConfig)": {
+                f.name for f in dataclasses.fields(PolicyEvaluationConfig)
+            },
+            "car (CarParams)": {f.name for f in dataclasses.fields(CarParams)},
+        },
+    )
+    hp = hyperparameters.replace(**split["Hyperparameters"])
+    evaluation = split["evaluation (PolicyEvaluationConfig)"]
+    car = split["car (CarParams)"]
     if car:
         overrides = {**config.race_overrides, **evaluation.get("race_overrides", {})}
         overrides["car"] = dataclasses.replace(overrides.get("car", CarParams()), **car)
@@ -680,8 +681,9 @@ def run_variant(
     exercises of notebook 02: ``run_variant(cnn, hp, config, elitism=1)``. No checkpoint is
     written: meant for short runs."""
     hp, changed = variant_settings(hyperparameters, config, **changes)
-    label = ", ".join(f"{k}={v}" for k, v in sorted(changes.items())) or "baseline"
-    return policy_search_neuroevolution(cnn, hp, changed, progress=progress, description=label)
+    return policy_search_neuroevolution(
+        cnn, hp, changed, progress=progress, description=settings_label(changes)
+    )
 
 
 def evaluation_fingerprint(cnn: CNNCompressor, config: PolicyEvaluationConfig) -> str:

@@ -362,26 +362,27 @@ def logbook_frame(logbook: tools.Logbook) -> pd.DataFrame:
     return frame.set_index("gen")
 
 
+def run_summary(run: NeuroevolutionResult) -> dict[str, float | int]:
+    """One run in numbers: the best fitness ever found and the generation whose
+    population held it, the last generation's max and mean, the largest fall of the max
+    from one generation to the next (0 when it never falls, as with elitism) and the
+    fitness evaluations used."""
+    frame = run.logbook_frame()
+    falls = -np.diff(frame["max"].to_numpy())
+    return {
+        "best fitness": run.best_fitness,
+        "generation of best": int(np.argmax(run.generation_best_fitness)),
+        "final max": float(frame["max"].iloc[-1]),
+        "final mean": float(frame["mean"].iloc[-1]),
+        "largest fall of max": max(0.0, float(falls.max(initial=0.0))),
+        "evaluations": int(frame["nevals"].sum()),
+    }
+
+
 def compare_runs(runs: Mapping[str, NeuroevolutionResult], digits: int = 4) -> pd.DataFrame:
-    """One row per named run, for setting runs side by side (the exercises of notebooks 01
-    and 02): the best fitness ever found and the generation whose population held it, the
-    last generation's max and mean, the largest fall of the max from one generation to the
-    next (0 when it never falls, as with elitism) and the fitness evaluations used."""
-    rows = []
-    for name, run in runs.items():
-        frame = run.logbook_frame()
-        falls = -np.diff(frame["max"].to_numpy())
-        rows.append(
-            {
-                "run": name,
-                "best fitness": run.best_fitness,
-                "generation of best": int(np.argmax(run.generation_best_fitness)),
-                "final max": float(frame["max"].iloc[-1]),
-                "final mean": float(frame["mean"].iloc[-1]),
-                "largest fall of max": max(0.0, float(falls.max(initial=0.0))),
-                "evaluations": int(frame["nevals"].sum()),
-            }
-        )
+    """One row per named run (:func:`run_summary`), for setting runs side by side (the
+    exercises of notebooks 01 and 02)."""
+    rows = [{"run": name, **run_summary(run)} for name, run in runs.items()]
     return pd.DataFrame(rows).set_index("run").round(digits)
 
 

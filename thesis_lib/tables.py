@@ -373,26 +373,24 @@ def neuroevolution_hyperparameters(hp, applies: str = "CNN compressor") -> pd.Da
 
 
 def sweep_summary(sweeps: Mapping[int, Mapping[float, Any]]) -> pd.DataFrame:
-    """One row per run of :func:`run_mutation_sweep` results by seed,
-    ``sweeps[seed][mutation probability]``: its best fitness, when it was found, the
-    final mean fitness, the evaluations and the wall time."""
-    rows = []
-    for sweep_seed, runs in sweeps.items():
-        for p, r in runs.items():
-            logbook = r.logbook_frame()
-            rows.append(
-                {
-                    "sweep seed": sweep_seed,
-                    "mutation probability": p,
-                    "run seed": r.hyperparameters.seed,
-                    "best fitness": r.best_fitness,
-                    "generation of best": int(np.argmax(r.generation_best_fitness)),
-                    "final mean fitness": logbook["mean"].iloc[-1],
-                    "evaluations": int(logbook["nevals"].sum()),
-                    "run seconds": r.wall_time_s,
-                }
-            )
-    return pd.DataFrame(rows)
+    """One row per run of :func:`~thesis_lib.compressor.run_mutation_sweep` results by
+    seed, ``sweeps[seed][mutation probability]``: the run's seed, its numbers
+    (:func:`thesis_lib.neuroevolution.run_summary`) and its wall time."""
+    from thesis_lib.neuroevolution import run_summary
+
+    return pd.DataFrame(
+        [
+            {
+                "sweep seed": sweep_seed,
+                "mutation probability": p,
+                "run seed": r.hyperparameters.seed,
+                **run_summary(r),
+                "run seconds": r.wall_time_s,
+            }
+            for sweep_seed, runs in sweeps.items()
+            for p, r in runs.items()
+        ]
+    )
 
 
 def seed_spread(summary: pd.DataFrame) -> pd.DataFrame:
