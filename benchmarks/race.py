@@ -7,12 +7,14 @@ Prints, measured side by side on this machine:
 3. the speed-up of the batch over a Python loop of 192 single envs;
 4. steps/s of Gymnasium's CarRacing-v3 (box2d; install the ``bench`` extra),
    or "unavailable" with the reason;
-5. a thesis-scale population evaluation (Section 7.5): 96 controllers x 2
-   tracks = 192 cars x 500 control steps, with a CNNCompressor forward on the
-   192 frames and an ElmanController step at every control step, split into
-   simulation and network time.
+5. a thesis-scale population race (Section 7.5): 96 controllers x 2 tracks =
+   192 cars, with the policy's CNN forward on the 192 frames and an
+   ElmanController step at every control step, split into render, physics,
+   CNN and RNN time per control step, for this checkout and for the kit at
+   ``--baseline`` (the code before the Chapter 7 speed work, exported from git
+   and run in a subprocess), with the speed-up of each part.
 
-Usage: ``python benchmarks/race.py [--steps 500] [--threads 2]``. Times are wall
+Usage: ``python benchmarks/race.py [--steps 100] [--threads 2] [--baseline REV]``. Times are wall
 clock and depend on what else runs on the machine; the ratios are what to
 compare.
 """
@@ -20,6 +22,7 @@ compare.
 from __future__ import annotations
 
 import argparse
+import subprocess
 import time
 
 import numpy as np
@@ -82,72 +85,117 @@ def car_racing_rate(steps: int) -> tuple[float | None, str]:
     return rate, "CarRacing-v3 (96x96 RGB, 50 Hz physics, one step = 1/50 s)"
 
 
-def population_evaluation(control_steps: int) -> dict:
-    from thesis_lib.networks import CNNCompressor, ElmanController, preprocess_frames
+PARTS = ("render", "physics", "cnn", "rnn")
 
+BASELINE = "ae80c30"
+"""The last commit before the float32 policy forward and the faster renderer."""
+
+
+def population_race_split(control_steps: int) -> dict:
+    """One thesis-scale generation's race (96 controllers x 2 tracks), timed by part.
+
+    Written against the library's public API only, so that it runs unchanged on
+    an older checkout of the kit (``--baseline``). Returns seconds per control
+    step of each of :data:`PARTS` and the random population's best fitness.
+    """
+    from thesis_lib.controller import (
+        PolicyEvaluationConfig,
+        cnn_features,
+        control_mapping,
+        prepare_cnn,
+    )
+    from thesis_lib.networks import CNNCompressor, ElmanController
+
+    torch.set_num_threads(1)  # as PolicyEvaluationConfig.threads: one thread per evaluation
+    config = PolicyEvaluationConfig(episode_steps=control_steps)
     torch.manual_seed(0)
-    cnn = CNNCompressor().eval()
-    # channels_last makes the 2x2 convolutions and poolings of Table 7.1 2-3x faster
-    # on this CPU than the default layout; the features agree to float rounding.
-    fast_cnn = CNNCompressor().eval()
-    fast_cnn.load_state_dict(cnn.state_dict())
-    fast_cnn = fast_cnn.to(memory_format=torch.channels_last)
-    probe = preprocess_frames(torch.from_numpy(RaceBatch(["track_a"]).observe()))
-    with torch.no_grad():
-        layout_error = (
-            (cnn(probe) - fast_cnn(probe.contiguous(memory_format=torch.channels_last))).abs().max()
-        )
-    rnn = ElmanController(n_controllers=192)  # 96 controllers, each raced on both tracks
-    batch = RaceBatch(["track_a", "track_b"] * 96)
-    start = time.perf_counter()
-    obs = batch.reset(seed=0)
-    rnn.reset()
-    net_time = 0.0
-    with torch.no_grad():
+    cnn = prepare_cnn(CNNCompressor())
+    rnn = ElmanController(n_controllers=96 * len(config.tracks))
+    batch = RaceBatch([t for t in config.tracks for _ in range(96)], config.race_config())
+    frames = batch.reset()
+    spent = dict.fromkeys(PARTS, 0.0)
+    with torch.inference_mode():
         for _ in range(control_steps):
             t0 = time.perf_counter()
-            frames = preprocess_frames(torch.from_numpy(obs)).contiguous(
-                memory_format=torch.channels_last
-            )
-            features = fast_cnn(frames)
-            out = rnn(features.reshape(192, 3)).numpy()
-            net_time += time.perf_counter() - t0
-            actions = np.stack([(out[:, 0] + out[:, 1]) / 2, out[:, 2]], axis=1)
-            obs, _ = batch.step(actions)
-    total = time.perf_counter() - start
-    fitness = race_fitness(batch.signals()).reshape(96, 2).min(axis=1)
+            features = cnn_features(cnn, frames, config.normalise_features)
+            t1 = time.perf_counter()
+            actions = control_mapping(rnn(features).numpy())
+            t2 = time.perf_counter()
+            batch.step(actions, observe=False)
+            t3 = time.perf_counter()
+            frames = batch.observe()
+            t4 = time.perf_counter()
+            for part, dt in zip(PARTS, (t4 - t3, t3 - t2, t1 - t0, t2 - t1)):
+                spent[part] += dt
+    fitness = race_fitness(batch.signals()).reshape(len(config.tracks), 96).min(axis=0)
     return {
-        "total": total,
-        "networks": net_time,
-        "simulation": total - net_time,
-        "best": fitness.max(),
-        "layout_error": float(layout_error),
+        "per_step": {part: spent[part] / control_steps for part in PARTS},
+        "best": float(fitness.max()),
     }
 
 
-def cnn_layout_rates(repeat: int = 5) -> tuple[float, float]:
-    """Seconds per CNNCompressor forward of 192 frames: default layout, channels_last."""
-    from thesis_lib.networks import CNNCompressor, preprocess_frames
+def baseline_split(revision: str, control_steps: int) -> dict:
+    """:func:`population_race_split` on the kit as it was at ``revision`` (a git checkout).
 
-    cnn = CNNCompressor().eval()
-    x = preprocess_frames(torch.randint(0, 256, (192, 64, 64), dtype=torch.uint8))
-    xc = x.contiguous(memory_format=torch.channels_last)
-    cl = CNNCompressor().eval().to(memory_format=torch.channels_last)
-    with torch.no_grad():
-        cnn(x)
-        cl(xc)
-        plain = timed(lambda: cnn(x), repeat)
-        fast = timed(lambda: cl(xc), repeat)
-    return plain, fast
+    The older code is exported to a temporary folder and imported from there
+    in a subprocess, so both code paths are measured in the same run.
+    """
+    import json
+    import os
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    with tempfile.TemporaryDirectory() as folder:
+        archive = subprocess.run(
+            ["git", "-C", str(root), "archive", revision], check=True, capture_output=True
+        ).stdout
+        subprocess.run(["tar", "-x", "-C", folder], input=archive, check=True)
+        env = {**os.environ, "PYTHONPATH": folder}
+        out = subprocess.run(
+            [sys.executable, __file__, "--split-json", "--steps", str(control_steps)],
+            env=env,
+            check=True,
+            capture_output=True,
+            text=True,
+            timeout=3600,
+        ).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def print_split(label: str, split: dict) -> None:
+    per_step = split["per_step"]
+    total = sum(per_step.values())
+    parts = ", ".join(f"{p} {per_step[p] * 1000:.1f}" for p in PARTS)
+    print(
+        f"{label:<28} {total * 1000:6.1f} ms per control step ({parts} ms); "
+        f"a 500-step generation {total * 500:.1f} s"
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--steps", type=int, default=500, help="control steps of the population run"
+        "--steps",
+        type=int,
+        default=100,
+        help="control steps of the timed population race (each costs the same; 500 in a generation)",
     )
     parser.add_argument("--threads", type=int, default=2, help="torch threads for the networks")
+    parser.add_argument(
+        "--baseline",
+        default=BASELINE,
+        help="git revision whose population race is timed in the same run ('' to skip); "
+        f"default {BASELINE}, the kit before the Chapter 7 speed work",
+    )
+    parser.add_argument("--split-json", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.split_json:  # the baseline's subprocess: the population race only
+        import json
+
+        print(json.dumps(population_race_split(args.steps)))
+        return
     torch.set_num_threads(args.threads)
 
     single = single_env_rate(200)
@@ -165,18 +213,23 @@ def main() -> None:
         print(f"CarRacing-v3:                   {racing:8.1f} steps/s  [{racing_note}]")
         print(f"single PixelRace / CarRacing:   {single / racing:8.2f} x")
         print(f"batched PixelRace / CarRacing:  {batched / racing:8.1f} x (car-steps per step)")
-    plain, fast = cnn_layout_rates()
+    current = population_race_split(args.steps)
     print(
-        f"CNNCompressor on 192 frames:    {plain * 1000:8.1f} ms default layout, "
-        f"{fast * 1000:.1f} ms channels_last ({plain / fast:.1f} x)"
+        f"thesis-scale population race, 192 cars, measured over {args.steps} "
+        "control steps (500 in a generation):"
     )
-    pop = population_evaluation(args.steps)
-    print(
-        f"population evaluation, 192 cars x {args.steps} control steps with CNN + RNN: "
-        f"{pop['total']:.2f} s (simulation {pop['simulation']:.2f} s, networks {pop['networks']:.2f} s); "
-        f"best min-over-tracks fitness of the random population {pop['best']:.1f} "
-        f"(CNN in channels_last; max feature difference to the default layout {pop['layout_error']:.1e})"
-    )
+    print_split("this checkout", current)
+    if args.baseline:
+        try:
+            before = baseline_split(args.baseline, args.steps)
+        except (OSError, subprocess.CalledProcessError) as exc:
+            print(f"baseline {args.baseline}: unavailable ({exc}; a shallow clone lacks it)")
+            return
+        print_split(f"baseline {args.baseline}", before)
+        old, new = sum(before["per_step"].values()), sum(current["per_step"].values())
+        print(f"speed-up over the baseline:  {old / new:6.2f} x")
+        for part in PARTS:
+            print(f"  {part:<8} {before['per_step'][part] / current['per_step'][part]:6.2f} x")
 
 
 if __name__ == "__main__":

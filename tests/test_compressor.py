@@ -34,9 +34,10 @@ def test_batched_features_equal_the_per_individual_network(images):
     population = np.random.default_rng(1).uniform(-1.5, 1.5, (7, N_PARAMETERS))
     batched = batched_features(population, images)
     assert batched.shape == (7, 10, 3)
+    # float32 sums of up to 40 terms in another order than conv2d's: about 1e-5 apart
     for k, vector in enumerate(population):
         torch.testing.assert_close(
-            batched[k], single_features(vector, images), rtol=1e-5, atol=1e-5
+            batched[k], single_features(vector, images), rtol=1e-4, atol=1e-4
         )
     # a trained-looking network (torch's default init) goes through the same layout
     model = CNNCompressor()
@@ -60,7 +61,7 @@ def test_shared_individuals_and_filters_are_computed_once_with_the_same_result(i
     batched = batched_features(population, images)
     for k, vector in enumerate(population):
         torch.testing.assert_close(
-            batched[k], single_features(vector, images), rtol=1e-5, atol=1e-5
+            batched[k], single_features(vector, images), rtol=1e-4, atol=1e-4
         )
     torch.testing.assert_close(batched[4], batched[0], rtol=0, atol=0)
     torch.testing.assert_close(batched[5], batched[2], rtol=0, atol=0)
@@ -89,7 +90,9 @@ def test_objective_matches_scipy_pdist(images):
     features = batched_features(population, images).double().numpy()
     expected = [_scipy_fitness(f) for f in features]
     np.testing.assert_allclose(fitness, expected, rtol=1e-6)
-    assert single_fitness(population[0], images) == pytest.approx(expected[0], rel=1e-6)
+    assert single_fitness(population[0], images) == pytest.approx(
+        expected[0], rel=1e-4
+    )  # float32 sums
     # bounded: each normalised non-negative pair is at most sqrt(2) apart
     assert np.all((fitness >= 0) & (fitness <= 2 * np.sqrt(2)))
 
@@ -114,7 +117,7 @@ def test_objective_rejects_bad_input(images):
         compressor_fitness(np.zeros((3, 992)), images)
     bad = np.zeros((2, N_PARAMETERS))
     bad[1, 7] = np.nan
-    with pytest.raises(ValueError, match="individual 1, gene 7"):
+    with pytest.raises(ValueError, match="row 1, gene 7"):
         compressor_fitness(bad, images)
     with pytest.raises(TypeError, match="uint8"):
         images_to_tensor(np.zeros((2, 64, 64), dtype=np.float32))

@@ -176,10 +176,11 @@ def test_fast_cnn_forward_gives_the_networks_features():
     with torch.no_grad():
         expected = model(images_to_tensor(frames))
     assert (expected > 0).float().mean() > 0.2  # a network whose features are not all zero
-    for channels_last in (True, False):
-        got = cnn_features(prepare_cnn(model, channels_last), frames, normalise=False)
-        np.testing.assert_allclose(got.numpy(), expected.numpy(), rtol=1e-5, atol=1e-4)
-    assert next(model.parameters()).is_contiguous()  # the caller's network is not changed
+    before = [p.clone() for p in model.parameters()]
+    got = cnn_features(prepare_cnn(model), frames, normalise=False)
+    np.testing.assert_allclose(got.numpy(), expected.numpy(), rtol=1e-5, atol=1e-6)
+    for b, p in zip(before, model.parameters()):  # the caller's network is not changed
+        assert torch.equal(b, p)
     fast = prepare_cnn(model)
     one_by_one = torch.cat([cnn_features(fast, frames[i : i + 1]) for i in range(len(frames))])
     np.testing.assert_array_equal(cnn_features(fast, frames).numpy(), one_by_one.numpy())

@@ -166,7 +166,8 @@ def test_process_pool_gives_the_batched_fitness(objective):
     with ProcessPoolEvaluator(fn, processes=2) as pool:
         pooled = pool(population)
     assert pool._executor is None  # closed on leaving the block
-    np.testing.assert_allclose(pooled, BatchedEvaluator(objective)(population), rtol=1e-6)
+    # the plain module and the stacked network add float32 terms in other orders
+    np.testing.assert_allclose(pooled, BatchedEvaluator(objective)(population), rtol=1e-4)
 
 
 def test_creator_classes_are_created_once():

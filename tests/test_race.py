@@ -67,6 +67,22 @@ def test_mirrored_pose_gives_mirrored_frame(tracks, renderer):
     assert np.abs(frame_a.astype(int) - frame_a[:, :, ::-1]).mean() > 2
 
 
+def test_a_single_env_frame_is_the_batch_frame_of_the_same_car(tracks):
+    """The GA races cars in batches of 192 and the replays race one env: same pixels."""
+    poses = np.concatenate(
+        [random_poses(tracks["track_a"], 96, seed=1), random_poses(tracks["track_b"], 96, seed=2)]
+    )
+    batch = RaceBatch(["track_a"] * 96 + ["track_b"] * 96)
+    batch.set_pose(poses)
+    frames = batch.observe()
+    for car in (0, 17, 95, 96, 150, 191):
+        env = gymnasium.make("PixelRace-v0", track=("track_a", "track_b")[car // 96]).unwrapped
+        env.reset(seed=0)
+        env.batch.set_pose(poses[car : car + 1])
+        np.testing.assert_array_equal(env.batch.observe()[0], frames[car])
+        env.close()
+
+
 def test_full_view_downsampled_matches_fast_path(tracks, renderer):
     pose = random_poses(tracks["track_a"], 6, seed=1)
     full = renderer.render(pose, np.zeros(6, int), size=256, channels="rgb")

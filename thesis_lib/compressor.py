@@ -33,17 +33,10 @@ images scaled exactly as in training.
 
 Batched evaluation (EVALUATE-FITNESS-PARALLEL of Algorithm 1): the flat
 parameter vectors of N individuals are stacked into the weights of one network
-with N times the channels, whose convolutions are *grouped* (``groups=N``) so
-individual k only ever sees its own channels. One forward pass over the 40
-images then gives all N x 40 feature vectors. The first convolution reads the
-shared single-channel image, so it is one matrix product of the images' 2x2
-patches with all N*10 filters, arranged so that max pooling is a max over a
-contiguous axis (see :func:`_first_layer`). Identical individuals, and identical
-first-layer filters, are computed once: an evolved population is full of them
-(two-point crossover copies whole blocks of genes; the last generation of the
-thesis-budget 0.20 run holds 21 distinct individuals of 100 and 60 distinct
-first-layer filters of 1000), which makes a late generation about 6x cheaper
-than a random one, with bit-identical fitness. The flat layout is that of
+and the whole population runs on the 40 images at once; identical individuals,
+and identical first-layer filters, are computed once (an evolved population is
+full of them). How, and why it is fast, is :mod:`thesis_lib.compressor_forward`,
+the one home of the compressor's forward pass. The flat layout is that of
 :mod:`thesis_lib.flat_params` (``model.parameters()`` order of :class:`CNNCompressor`).
 """
 
@@ -57,23 +50,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from thesis_lib.compressor_forward import (
+    DEFAULT_CHUNK_ELEMENTS,
+    N_PARAMETERS,
+    population_features,
+)
 from thesis_lib.flat_params import vector_to_model
 from thesis_lib.networks import CNNCompressor
 from thesis_lib.seeding import sub_seed  # noqa: F401  (importable from here, as before)
-
-N_PARAMETERS = 993
-"""Length of one flat CNN parameter vector (Table 7.1)."""
-
-_CONVS = [
-    # (in channels, out channels, kernel, pool) of CNNCompressor, in order
-    (1, 10, 2, 3),
-    (10, 10, 2, 2),
-    (10, 10, 2, 3),
-    (10, 3, 2, 2),
-]
-
-DEFAULT_CHUNK_ELEMENTS = 4_000_000
-"""Upper bound on the floats of the first layer's un-pooled output held at once (~16 MB)."""
 
 
 def images_to_tensor(images: np.ndarray | torch.Tensor) -> torch.Tensor:
@@ -97,116 +81,6 @@ def images_to_tensor(images: np.ndarray | torch.Tensor) -> torch.Tensor:
     return array.float() / 255.0
 
 
-def _check_population(population: np.ndarray | torch.Tensor) -> torch.Tensor:
-    pop = torch.as_tensor(np.asarray(population), dtype=torch.float32)
-    if pop.dim() == 1:
-        pop = pop.unsqueeze(0)
-    if pop.dim() != 2 or pop.shape[1] != N_PARAMETERS:
-        raise ValueError(
-            f"a CNN population must be a (N, {N_PARAMETERS}) matrix of flat parameter "
-            f"vectors (one row per individual), got shape {tuple(pop.shape)}"
-        )
-    if not torch.isfinite(pop).all():
-        row, col = (~torch.isfinite(pop)).nonzero()[0].tolist()
-        raise ValueError(f"population holds a non-finite value at individual {row}, gene {col}")
-    return pop
-
-
-def _unpack(pop: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Stacked (weight, bias) per conv layer for the grouped network."""
-    n = pop.shape[0]
-    layers, offset = [], 0
-    for c_in, c_out, k, _ in _CONVS:
-        w_size, b_size = c_out * c_in * k * k, c_out
-        weight = pop[:, offset : offset + w_size].reshape(n * c_out, c_in, k, k)
-        offset += w_size
-        bias = pop[:, offset : offset + b_size].reshape(n * c_out)
-        offset += b_size
-        layers.append((weight, bias))
-    return layers
-
-
-def _pool_window_patches(
-    x: torch.Tensor, kernel: int, pool: int
-) -> tuple[torch.Tensor, tuple[int, int]]:
-    """2x2 input patches of every conv output position, grouped by max-pool window.
-
-    ``x`` is ``(B, 1, H, W)``; the result is ``(B, windows, pool*pool, kernel*kernel)``
-    with the kernel axis in the ``(dy, dx)`` order of a Conv2d weight, so that a
-    matrix product with the flattened weights gives the conv outputs of each
-    pooling window side by side and a max over axis 2 is the max pooling.
-    Positions that fall outside the last full window are dropped, as
-    ``max_pool2d`` (floor mode) drops them.
-    """
-    b, _, h, w = x.shape
-    oh, ow = h - kernel + 1, w - kernel + 1
-    ph, pw = oh // pool, ow // pool
-    shifts = [
-        x[:, 0, dy : dy + ph * pool, dx : dx + pw * pool]
-        for dy in range(kernel)
-        for dx in range(kernel)
-    ]
-    p = torch.stack(shifts, dim=-1)  # (B, ph*pool, pw*pool, k*k)
-    p = p.reshape(b, ph, pool, pw, pool, kernel * kernel).permute(0, 1, 3, 2, 4, 5)
-    return p.reshape(b, ph * pw, pool * pool, kernel * kernel).contiguous(), (ph, pw)
-
-
-def _first_layer(
-    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, pool: int, chunk_elements: int
-) -> torch.Tensor:
-    """Conv 1 + max pool 1 + ReLU of N stacked individuals on single-channel images.
-
-    The first layer reads the same image for every individual, so it is one
-    matrix product of the image patches with all N*10 filters (4 weights each),
-    done a few images at a time so the un-pooled output stays small. This is
-    the bulk of the work, and far faster than ``conv2d`` followed by
-    ``max_pool2d`` on the full (images, N*10, 63, 63) tensor.
-    """
-    kernel = weight.shape[-1]
-    n_filters = weight.shape[0]
-    patches, (ph, pw) = _pool_window_patches(x, kernel, pool)
-    # Identical filters (weights and bias) give identical outputs, and in an evolved
-    # population most filters are copies: crossover moves whole blocks of genes and
-    # mutation touches 5 % of them (the last generation of the thesis-budget 0.20 run
-    # holds 60 distinct first-layer filters out of 1000). Each distinct filter is
-    # computed once and its output copied to every individual that has it.
-    flat = weight.reshape(n_filters, -1)
-    distinct, owner = torch.unique(torch.cat([flat, bias[:, None]], 1), dim=0, return_inverse=True)
-    if distinct.shape[0] == n_filters:  # all different: keep their order, no copying back
-        owner = None
-    else:
-        flat, bias = distinct[:, :-1], distinct[:, -1].contiguous()
-    w_t = flat.T.contiguous()  # (k*k, distinct filters)
-    per_image = patches.shape[1] * patches.shape[2] * w_t.shape[1]
-    step = max(1, chunk_elements // per_image)
-    pooled = torch.cat(
-        [torch.matmul(patches[i : i + step], w_t).amax(dim=2) for i in range(0, x.shape[0], step)]
-    )  # (B, windows, distinct filters)
-    pooled = F.relu(pooled + bias)
-    if owner is not None:
-        pooled = pooled[:, :, owner]  # (B, windows, N*10), in the individuals' order
-    # A channels-last view (no copy): the grouped convolutions and pooling that
-    # follow run about twice as fast on it as on the NCHW layout.
-    return pooled.reshape(x.shape[0], ph, pw, n_filters).permute(0, 3, 1, 2)
-
-
-def _forward_chunk(
-    pop: torch.Tensor, x: torch.Tensor, chunk_elements: int, final_relu: bool = True
-) -> torch.Tensor:
-    n = pop.shape[0]
-    layers = _unpack(pop)
-    (weight, bias), pool = layers[0], _CONVS[0][3]
-    h = _first_layer(x, weight, bias, pool, chunk_elements)
-    last = len(layers) - 1
-    for index, ((weight, bias), (_, _, _, pool)) in enumerate(zip(layers[1:], _CONVS[1:]), 1):
-        h = F.conv2d(h, weight, bias, groups=n)
-        # ReLU and max pooling commute (ReLU is monotone); pooling first is cheaper.
-        h = F.max_pool2d(h, pool)
-        if index < last or final_relu:
-            h = F.relu(h)
-    return h.reshape(x.shape[0], n, _CONVS[-1][1]).transpose(0, 1)
-
-
 def batched_features(
     population: np.ndarray | torch.Tensor,
     images: torch.Tensor,
@@ -215,32 +89,13 @@ def batched_features(
 ) -> torch.Tensor:
     """Raw CNN features of every individual on every image: ``(N, n_images, 3)``.
 
-    ``population`` is ``(N, 993)`` (flat vectors in :class:`CNNCompressor`
-    parameter order); ``images`` is the float tensor from :func:`images_to_tensor`.
-    The whole population runs through one stacked network (grouped
-    convolutions); ``chunk_elements`` bounds the floats of the first layer's
-    un-pooled output held at once (it only changes memory use and speed, not
-    the result). ``final_relu=False`` drops ReLU 4 of Table 7.1 (an experiment,
-    not the thesis's network: with it the features can be negative, see
-    :class:`CompressorObjective`).
+    The whole population runs through one stacked network
+    (:func:`thesis_lib.compressor_forward.population_features`, which holds the
+    fast forward and how it is computed); ``chunk_elements`` bounds the floats
+    held at once and ``final_relu=False`` drops ReLU 4 of Table 7.1 (an
+    experiment, not the thesis's network: see :class:`CompressorObjective`).
     """
-    pop = _check_population(population)
-    x = torch.as_tensor(images, dtype=torch.float32)
-    if x.dim() != 4 or x.shape[1] != 1:
-        raise ValueError(f"images must be (n_images, 1, H, W) floats, got {tuple(x.shape)}")
-    # Identical individuals (common once a population converges) are computed once.
-    distinct, owner = torch.unique(pop, dim=0, return_inverse=True)
-    if distinct.shape[0] == pop.shape[0]:  # all different: keep their order, no copying back
-        distinct, owner = pop, None
-    per_individual_image = 10 * (x.shape[2] - 1) * (x.shape[3] - 1)
-    chunk = max(1, int(chunk_elements) // per_individual_image)
-    with torch.no_grad():
-        parts = [
-            _forward_chunk(distinct[i : i + chunk], x, int(chunk_elements), final_relu)
-            for i in range(0, distinct.shape[0], chunk)
-        ]
-    features = torch.cat(parts, dim=0)
-    return features if owner is None else features[owner]  # population order (unique sorts)
+    return population_features(population, images, chunk_elements, final_relu)
 
 
 def normalise_features(features: torch.Tensor) -> torch.Tensor:

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import copy
 import dataclasses
 import hashlib
 import json
@@ -59,11 +58,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-import torch.nn.functional as F
 
 from environment.race.simulator import CarParams, RaceBatch, RaceConfig
 from thesis_lib.compressor import images_to_tensor, normalise_features
-from thesis_lib.flat_params import model_to_vector, vector_to_model
+from thesis_lib.compressor_forward import WindowLayers, network_features, network_layers
+from thesis_lib.flat_params import check_population, model_to_vector, vector_to_model
 from thesis_lib.networks import CNNCompressor, ElmanController
 from thesis_lib.neuroevolution import (
     NeuroevolutionHyperparameters,
@@ -102,9 +101,6 @@ class PolicyEvaluationConfig:
     """Speed governor of the car (Section 7.4's 10 km/h); ``None`` switches it off."""
     normalise_features: bool = True
     """Feed the RNN the L2-normalised CNN features (True) or the raw ones (False)."""
-    channels_last: bool = True
-    """Run the CNN's blocks 2-4 in ``torch.channels_last`` memory format (same features,
-    faster); block 1 is always a channels-last patch product (see ``_compressor_forward``)."""
     threads: int | None = 1
     """Torch intra-op threads during an evaluation (``None``: leave as is). One, like the
     race renderer: the per-step tensors are small, and switching the thread count per
@@ -150,96 +146,28 @@ def control_mapping(outputs: torch.Tensor | np.ndarray) -> np.ndarray:
     return np.stack([steer, accel], axis=-1)
 
 
-def prepare_cnn(cnn: CNNCompressor, channels_last: bool = True) -> CNNCompressor:
-    """A frozen copy of the compressor in evaluation mode (``channels_last`` weights if asked)."""
-    if not isinstance(cnn, CNNCompressor):
-        raise TypeError(
-            f"expected a CNNCompressor (load one with thesis_lib.compressor.load_compressor), "
-            f"got {type(cnn).__name__}"
-        )
-    cnn = copy.deepcopy(cnn).eval().requires_grad_(False)  # the caller's module is left as is
-    return cnn.to(memory_format=torch.channels_last) if channels_last else cnn
+def prepare_cnn(cnn: CNNCompressor | WindowLayers) -> WindowLayers:
+    """The frozen compressor's weights, laid out once for :func:`cnn_features` (the
+    caller's module is left as is; weights already laid out are returned as they are)."""
+    return cnn if isinstance(cnn, list) else network_layers(cnn)
 
 
 def cnn_features(
-    cnn: CNNCompressor, frames: np.ndarray, normalise: bool = True, channels_last: bool = True
+    cnn: CNNCompressor | WindowLayers, frames: np.ndarray, normalise: bool = True
 ) -> torch.Tensor:
-    """Section 7.3: uint8 frames ``(N, 64, 64)`` -> the RNN's ``(N, 3)`` inputs."""
-    x = images_to_tensor(frames)
-    if channels_last:
-        x = x.contiguous(memory_format=torch.channels_last)
+    """Section 7.3: uint8 frames ``(N, 64, 64)`` -> the RNN's ``(N, 3)`` inputs.
+
+    Float32, and bit-identical for a frame whatever the other frames of the
+    batch, so a candidate's fitness never depends on which candidates share its
+    race batch (:mod:`thesis_lib.compressor_forward` says how).
+    """
     with torch.inference_mode():
-        features = _compressor_forward(cnn, x)
+        features = network_features(cnn, images_to_tensor(frames))
         return normalise_features(features) if normalise else features
 
 
-def _compressor_forward(cnn: CNNCompressor, x: torch.Tensor, chunk: int = 64) -> torch.Tensor:
-    """``cnn(x)`` for single-channel ``(N, 1, H, W)`` frames, computed faster, same features.
-
-    Nearly all the time goes into the first block (2x2 conv with 10 filters on
-    64x64, max pool 3). It is done here as one matrix product of each pixel's
-    2x2 patch with the 10 filters, channels last, followed by the 3x3 max
-    pooling as element-wise maxima of strided views, ``chunk`` frames at a
-    time (about 30 % faster than a channels-last ``conv2d`` + ``max_pool2d``
-    on this machine). Every block pools before its ReLU: they commute (ReLU
-    is monotone), and the ReLU then runs on a 9x smaller tensor.
-    """
-    layers = list(cnn.layers)
-    conv, pool = layers[0], layers[2].kernel_size
-    k = conv.kernel_size[0]
-    n, _, height, width = x.shape
-    oh, ow = (height - k + 1) // pool, (width - k + 1) // pool
-    weight = conv.weight.reshape(conv.out_channels, k * k).T.contiguous()
-    parts = []
-    for start in range(0, n, chunk):
-        img = x[start : start + chunk, 0]
-        m = img.shape[0]
-        patches = torch.stack(
-            [
-                img[:, dy : dy + oh * pool, dx : dx + ow * pool]
-                for dy in range(k)
-                for dx in range(k)
-            ],
-            dim=-1,
-        )  # (m, oh*pool, ow*pool, k*k)
-        out = (patches.reshape(-1, k * k) @ weight).reshape(m, oh, pool, ow * pool, -1)
-        rows = out[:, :, 0]
-        for r in range(1, pool):
-            rows = torch.maximum(rows, out[:, :, r])
-        cols = rows.reshape(m, oh, ow, pool, -1)
-        pooled = cols[:, :, :, 0]
-        for c in range(1, pool):
-            pooled = torch.maximum(pooled, cols[:, :, :, c])
-        parts.append(pooled)
-    # (n, oh, ow, 10) viewed as NCHW: a channels-last tensor, which the small
-    # convolutions that follow run fastest on.
-    # Blocks 2-4 run in float64: a float32 convolution's rounding depends on the batch
-    # size, and a controller's race is chaotic enough that a 1e-7 change of its
-    # features can send it into a wall hundreds of steps later. In float64 the
-    # features (rounded back to float32) are the same whether a frame is evaluated
-    # alone or among 192 (tests/test_controller.py checks it), so a candidate's
-    # fitness does not depend on which other candidates share its batch.
-    h = F.relu(torch.cat(parts) + conv.bias).permute(0, 3, 1, 2).double()
-    for i in range(3, len(layers), 3):
-        conv, pool = layers[i], layers[i + 2]
-        h = F.conv2d(h, conv.weight.double(), conv.bias.double())
-        h = F.relu(F.max_pool2d(h, pool.kernel_size))
-    return h.flatten(1).float()
-
-
 def _check_population(population: np.ndarray) -> np.ndarray:
-    pop = np.asarray(population, dtype=np.float64)
-    if pop.ndim == 1:
-        pop = pop[None, :]
-    if pop.ndim != 2 or pop.shape[1] != N_PARAMETERS:
-        raise ValueError(
-            f"a controller population must be a (N, {N_PARAMETERS}) matrix of flat RNN "
-            f"vectors (one row per controller), got shape {pop.shape}"
-        )
-    if not np.isfinite(pop).all():
-        row, col = np.argwhere(~np.isfinite(pop))[0]
-        raise ValueError(f"controller population holds a non-finite value at row {row}, gene {col}")
-    return pop
+    return check_population(population, N_PARAMETERS, "controller")
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -295,7 +223,7 @@ def torch_threads(threads: int | None):
 
 def _evaluate_population(pop: np.ndarray, cnn, config: PolicyEvaluationConfig, record: bool):
     n, tracks = pop.shape[0], tuple(config.tracks)
-    cnn = prepare_cnn(cnn, config.channels_last)
+    cnn = prepare_cnn(cnn)
     batch = RaceBatch([t for t in tracks for _ in range(n)], config.race_config())
     controller = ElmanController(n_controllers=n * len(tracks))
     controller.load_population(torch.as_tensor(np.tile(pop, (len(tracks), 1))))
@@ -309,7 +237,7 @@ def _evaluate_population(pop: np.ndarray, cnn, config: PolicyEvaluationConfig, r
             if record:
                 log["poses"].append(batch.pose.copy())
                 log["frames"].append(frames.copy())
-            features = cnn_features(cnn, frames, config.normalise_features, config.channels_last)
+            features = cnn_features(cnn, frames, config.normalise_features)
             outputs = controller(features).numpy()
             actions = control_mapping(outputs)
             frames, signals = batch.step(actions, observe=True)
@@ -340,7 +268,7 @@ class BatchedPolicyEvaluator:
     def __init__(
         self, cnn: CNNCompressor, config: PolicyEvaluationConfig = PolicyEvaluationConfig()
     ) -> None:
-        self.cnn = prepare_cnn(cnn, config.channels_last)
+        self.cnn = prepare_cnn(cnn)
         self.config = config
         self.last: PopulationEvaluation | None = None
 
@@ -362,7 +290,7 @@ def _drive(env, obs, info, weights: np.ndarray, cnn, config: PolicyEvaluationCon
     controller.reset()
     with torch.inference_mode():
         for _ in range(int(config.episode_steps)):
-            features = cnn_features(cnn, obs[None], config.normalise_features, config.channels_last)
+            features = cnn_features(cnn, obs[None], config.normalise_features)
             action = control_mapping(controller(features).numpy())[0]
             obs, _, _, _, info = env.step(action)
             if info.get("race_over"):  # an SCR server ended the race early
@@ -387,7 +315,7 @@ def evaluate_controller_env(
     w = _check_population(weights)[0]
     if not isinstance(cnn, CNNCompressor):
         cnn = vector_to_model(np.asarray(cnn, dtype=np.float32), CNNCompressor())
-    cnn = prepare_cnn(cnn, config.channels_last)
+    cnn = prepare_cnn(cnn)
     env = PixelRaceEnv(track=config.tracks[0], config=config.race_config())
     with torch_threads(config.threads):
         fitness = [
@@ -419,7 +347,7 @@ def evaluate_controller_scr(
     from environment.race.scr_client import ScrRaceEnv
 
     w = _check_population(weights)[0]
-    cnn = prepare_cnn(cnn, config.channels_last)
+    cnn = prepare_cnn(cnn)
     env = ScrRaceEnv(
         host, port, vision=True, episode_steps=config.episode_steps, timeout=timeout, **env_options
     )
@@ -451,7 +379,7 @@ class RemotePolicyEvaluator:
         if not clients:
             raise ValueError("RemotePolicyEvaluator needs at least one race server client")
         self.clients = list(clients)
-        self.cnn = prepare_cnn(cnn, config.channels_last)
+        self.cnn = prepare_cnn(cnn)
         self.config = config
         for index, client in enumerate(self.clients):
             self._check_server_config(index, client)

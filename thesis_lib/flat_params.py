@@ -51,3 +51,26 @@ def vector_to_model(vector: Sequence[float] | np.ndarray, model: nn.Module) -> n
             param.copy_(chunk.reshape(param.shape).to(param.dtype))
             offset += size
     return model
+
+
+def check_population(population, n_parameters: int, kind: str) -> np.ndarray:
+    """A GA population as a ``(N, n_parameters)`` float64 matrix, or a clear ``ValueError``.
+
+    One flat vector is read as a population of one. ``kind`` names the network
+    in the message ("CNN", "controller").
+    """
+    pop = np.asarray(
+        population.detach().cpu() if isinstance(population, torch.Tensor) else population,
+        dtype=np.float64,
+    )
+    if pop.ndim == 1:
+        pop = pop[None, :]
+    if pop.ndim != 2 or pop.shape[1] != n_parameters:
+        raise ValueError(
+            f"a {kind} population must be a (N, {n_parameters}) matrix of flat parameter "
+            f"vectors (one row per individual), got shape {pop.shape}"
+        )
+    if not np.isfinite(pop).all():
+        row, col = np.argwhere(~np.isfinite(pop))[0]
+        raise ValueError(f"{kind} population holds a non-finite value at row {row}, gene {col}")
+    return pop

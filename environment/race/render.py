@@ -122,8 +122,10 @@ class ViewGeometry(CameraGeometry):
     alpha_t: torch.Tensor
     ray_t: torch.Tensor
     cos_t: torch.Tensor
-    rows_i16: torch.Tensor
-    """(1, size, 1) row indices."""
+    rows: torch.Tensor
+    """(1, size, size) row index of every pixel, in :attr:`row_dtype` (uint8 when it fits:
+    comparisons of contiguous uint8 run about 5x faster than int16 on this CPU)."""
+    row_dtype: torch.dtype
     bottom_k: float
     """Wall foot: its row is ``cy + bottom_k / depth``."""
     top_k: float
@@ -253,17 +255,21 @@ class Renderer:
             basis = np.stack([scale, g.fwd.ravel() * scale, g.left.ravel() * scale])
             cam = self.camera
             f, cy = g.f, g.cy
+            row_dtype = torch.uint8 if size < 256 else torch.int16  # rows 0..size must fit
             self._geometry_cache[size] = ViewGeometry(
                 **{**vars(g), "cy": float(cy)},
                 basis=torch.from_numpy(basis).to(self._index_dtype),  # (3, K)
                 scale=scale,
                 level_flat=level,
                 row_width=torch.from_numpy(hw[:, 1].astype(np.float64)).to(self._index_dtype),
-                pano_row_t=torch.from_numpy(g.pano_row),
+                pano_row_t=torch.from_numpy(g.pano_row.astype(np.int32)),
                 alpha_t=torch.from_numpy(g.alpha).float(),
                 ray_t=torch.from_numpy(g.ray).float(),
                 cos_t=torch.from_numpy(g.cos_alpha).float(),
-                rows_i16=torch.arange(size, dtype=torch.int16)[None, :, None],
+                rows=torch.arange(size, dtype=row_dtype)[:, None]
+                .expand(size, size)
+                .contiguous()[None],
+                row_dtype=row_dtype,
                 bottom_k=float(cam.height * f),
                 top_k=float((cam.wall_height - cam.height) * f),
                 band_k=float((cam.wall_height - 0.3 - cam.height) * f),
@@ -346,19 +352,20 @@ class Renderer:
         xmax, ymax, offset = self._pixel_limits(tix, g)
         tx = torch.clamp(tx, self._zero, xmax).floor_()
         ty = torch.clamp(ty, self._zero, ymax).floor_()
-        index = ty.mul_(g.row_width).add_(tx).add_(offset).long()
-        ground = texels[index]  # (N, K[, 3])
+        index = self._as_index(ty.mul_(g.row_width).add_(tx).add_(offset))
+        ground = texels.index_select(0, index.view(-1)).view((n, -1) + ch)  # (N, K[, 3])
 
         # Sky: panorama column from world azimuth, row from elevation.
         heading = torch.from_numpy(pose[:, 2]).float()[:, None]
         phi = torch.remainder(heading + g.alpha_t[None, :], 2 * math.pi)
         pcol = torch.clamp((phi * (PANORAMA_WIDTH / (2 * math.pi))).long(), 0, PANORAMA_WIDTH - 1)
-        pano_index = (
-            torch.from_numpy(tix)[:, None, None] * (PANORAMA_ROWS * PANORAMA_WIDTH)
-            + g.pano_row_t[None, :, None] * PANORAMA_WIDTH
-            + pcol[:, None, :]
+        pcol = (
+            pcol.int()
+            + torch.from_numpy((tix * (PANORAMA_ROWS * PANORAMA_WIDTH)).astype(np.int32))[:, None]
         )
-        sky = (self._pano_rgb if rgb else self._pano_luma)[pano_index]  # (N, R_sky, s[, 3])
+        pano_index = g.pano_row_t[None, :, None] * PANORAMA_WIDTH + pcol[:, None, :]
+        sky = (self._pano_rgb if rgb else self._pano_luma).index_select(0, pano_index.view(-1))
+        sky = sky.view((n, len(g.sky_rows), s) + ch)  # (N, R_sky, s[, 3])
         n_ground = len(g.ground_rows)
         frame = torch.cat([sky, ground.reshape((n, n_ground, s) + ch)], dim=1)
 
@@ -369,12 +376,12 @@ class Renderer:
         cy = g.cy
 
         def first_row(v):  # first pixel row whose centre lies at or below image height v
-            return torch.clamp(torch.ceil(v - 0.5), 0, s).to(torch.int16)[:, None, :]
+            return torch.clamp(torch.ceil(v - 0.5), 0, s).to(g.row_dtype)[:, None, :]
 
         r_top = first_row(cy - g.top_k * inv)
         r_band = first_row(cy - g.band_k * inv)
         r_bottom = first_row(cy + g.bottom_k * inv)
-        rows = g.rows_i16
+        rows = g.rows
         is_wall = (rows >= r_top) & (rows < r_bottom)
         in_band = rows < r_band
         shade = torch.clamp(1.0 - depth / 250.0, 0.55, 1.0)
@@ -386,13 +393,17 @@ class Renderer:
         if rgb:
             body_c = (body_rgb * shade[..., None]).round().to(torch.uint8)  # (N, s, 3)
             band_c = (band_rgb * shade[..., None]).round().to(torch.uint8)
-            wall = torch.where(in_band[..., None], band_c[:, None], body_c[:, None])
-            return torch.where(is_wall[..., None], wall, frame)
+            wall = _select(in_band[..., None], band_c[:, None], body_c[:, None])
+            return _select(is_wall[..., None], wall, frame)
         luma = torch.tensor(LUMA, dtype=torch.float32)
         body_l = ((body_rgb @ luma) * shade).round().to(torch.uint8)
         band_l = ((band_rgb @ luma) * shade).round().to(torch.uint8)
-        wall = torch.where(in_band, band_l[:, None, :], body_l[:, None, :])
-        return torch.where(is_wall, wall, frame)
+        wall = _select(in_band, band_l[:, None, :], body_l[:, None, :])
+        return _select(is_wall, wall, frame)
+
+    def _as_index(self, exact: torch.Tensor) -> torch.Tensor:
+        """Integer-valued float texel indices as the cheapest exact integer type."""
+        return exact.int() if self._index_dtype == torch.float32 else exact.long()
 
     def _march(self, rel, c, sn, tix, g):
         """Distance along each column's ground ray to the first wall, and the arc length there.
@@ -411,22 +422,33 @@ class Renderer:
         dy = torch.from_numpy(
             (sn[:, None] * ray[None, :, 0] + c[:, None] * ray[None, :, 1]) * inv
         ).float()
-        px0 = torch.from_numpy(rel[:, 0] * inv).float()[:, None]
-        py0 = torch.from_numpy(rel[:, 1] * inv).float()[:, None]
+        p0 = torch.from_numpy(rel[:, :2].T * inv).float()[:, :, None]  # (2, N, 1) = (x, y)
+        d = torch.stack([dx, dy])  # (2, N, s)
+        upper = torch.tensor([fnx - 1.0, fny - 1.0])[:, None, None]
         off = torch.from_numpy((tix * fny * fnx).astype(np.float32))[:, None]
         t = torch.zeros_like(dx)
 
+        # Few, fused tensor operations per step: at 192 cars x 64 columns the march is
+        # bound by the per-operation overhead, not by arithmetic.
         def lookup(table):
-            px = torch.addcmul(px0, t, dx).clamp_(0.0, fnx - 1.0).floor_()
-            py = torch.addcmul(py0, t, dy).clamp_(0.0, fny - 1.0).floor_()
-            return table[py.mul_(fnx).add_(px).add_(off).long()]
+            cell = torch.addcmul(p0, t, d).clamp_(min=0.0)
+            cell = torch.minimum(cell, upper, out=cell).floor_()
+            index = cell[1].mul_(fnx).add_(cell[0]).add_(off)  # exact: float32 integers < 2**24
+            return table.index_select(0, index.int().view(-1)).view(index.shape)
 
         for _ in range(cam.march_steps):
-            dist = lookup(self._wall)
-            t = torch.minimum(
-                t + torch.maximum(dist, 0.01 * t + 0.02), torch.tensor(cam.max_distance)
-            )
+            step = torch.maximum(lookup(self._wall), (t * 0.01).add_(0.02))
+            t = t.add_(step).clamp_(max=cam.max_distance)
         return t.clamp(min=0.05), lookup(self._arc)
+
+
+def _select(mask: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``torch.where(mask, a, b)`` for uint8 images, about 10x faster on this CPU.
+
+    ``b + mask * (a - b)`` in uint8 wraps modulo 256, so it is ``a`` where the
+    mask is set and ``b`` elsewhere, exactly.
+    """
+    return b + mask * (a - b)
 
 
 def downsample_luminance(rgb: np.ndarray, size: int = 64) -> np.ndarray:

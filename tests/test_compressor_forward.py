@@ -1,0 +1,118 @@
+"""The compressor's fast forward (thesis_lib.compressor_forward): same features as the
+plain CNNCompressor, and bit-identical per frame whatever batch the frame is in."""
+
+import numpy as np
+import pytest
+import torch
+
+from thesis_lib.compressor import images_to_tensor
+from thesis_lib.compressor_forward import (
+    BLOCKS,
+    N_PARAMETERS,
+    POLICY_CHUNK,
+    check_cnn_population,
+    network_features,
+    network_layers,
+    population_features,
+)
+from thesis_lib.flat_params import model_to_vector, vector_to_model
+from thesis_lib.networks import CNNCompressor
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """192 frames with structure (smooth gradients plus noise), as uint8 and as floats."""
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:64, 0:64]
+    base = np.stack([(np.sin(xx / (3 + k % 7) + yy / (5 + k % 5)) + 1) * 100 for k in range(192)])
+    raw = np.clip(base + rng.normal(0, 20, base.shape), 0, 255).astype(np.uint8)
+    return images_to_tensor(raw)
+
+
+@pytest.fixture(scope="module")
+def network():
+    torch.manual_seed(11)
+    model = CNNCompressor()
+    with torch.no_grad():  # biases off zero, so that every path of the forward is exercised
+        for p in model.parameters():
+            if p.dim() == 1:
+                p.uniform_(-0.1, 0.1)
+    return model
+
+
+def test_blocks_and_parameter_count_are_read_from_the_network():
+    assert [(b.c_in, b.c_out, b.kernel, b.pool) for b in BLOCKS] == [
+        (1, 10, 2, 3),
+        (10, 10, 2, 2),
+        (10, 10, 2, 3),
+        (10, 3, 2, 2),
+    ]
+    assert N_PARAMETERS == 993 == sum(b.n_parameters for b in BLOCKS)
+
+
+def test_network_features_equal_the_plain_module(network, frames):
+    with torch.no_grad():
+        expected = network(frames)
+    assert (expected > 0).float().mean() > 0.2
+    got = network_features(network, frames)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("batch", [1, 7, 64, 192])
+def test_network_features_are_bit_identical_whatever_the_batch(network, frames, batch):
+    layers = network_layers(network)
+    reference = network_features(layers, frames)
+    rng = np.random.default_rng(batch)
+    for _ in range(3):
+        rows = torch.as_tensor(rng.permutation(len(frames))[:batch])
+        got = network_features(layers, frames[rows])
+        assert torch.equal(got, reference[rows]), f"batch of {batch}: features changed"
+
+
+def test_a_batch_pads_to_the_fixed_chunk_without_changing_the_frames(network, frames):
+    n = POLICY_CHUNK + 3
+    assert network_features(network, frames[:n]).shape == (n, 3)
+
+
+def test_population_features_equal_each_network_and_the_policy_path(network, frames):
+    rng = np.random.default_rng(0)
+    pop = rng.normal(0, 0.4, (12, N_PARAMETERS)).astype(np.float32)
+    pop[0] = model_to_vector(network)
+    pop[6:9] = pop[0:3]  # identical individuals
+    pop[9:, :20] = pop[1, :20]  # shared first-layer filters
+    images = frames[:40]
+    features = population_features(pop, images)
+    assert features.shape == (12, 40, 3)
+    for k in range(len(pop)):
+        model = vector_to_model(pop[k], CNNCompressor())
+        with torch.no_grad():
+            torch.testing.assert_close(features[k], model(images), rtol=1e-4, atol=1e-5)
+        # the GA's path and the policy's path are the same code
+        assert torch.equal(features[k], network_features(model, images))
+    # the memory bound changes speed, never the result
+    assert torch.equal(population_features(pop, images, chunk_elements=50_000), features)
+
+
+def test_population_features_without_the_final_relu_can_be_negative(frames):
+    pop = np.random.default_rng(1).normal(0, 0.5, (4, N_PARAMETERS))
+    raw = population_features(pop, frames[:10], final_relu=False)
+    assert (raw < 0).any()
+    torch.testing.assert_close(raw.clamp_min(0), population_features(pop, frames[:10]))
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (np.zeros((2, 992)), r"\(N, 993\) matrix"),
+        (np.zeros((2, 3, 993)), r"\(N, 993\) matrix"),
+        (np.full((2, 993), np.nan), "non-finite value at row 0, gene 0"),
+    ],
+)
+def test_a_malformed_population_is_refused_with_a_clear_error(bad, message):
+    with pytest.raises(ValueError, match=message):
+        check_cnn_population(bad)
+
+
+def test_network_features_refuses_another_module(frames):
+    with pytest.raises(TypeError, match="CNNCompressor"):
+        network_features(torch.nn.Linear(3, 3), frames[:2])
