@@ -212,7 +212,7 @@ class RaceBatch:
         self.speed = np.broadcast_to(np.asarray(speed, dtype=np.float64), (self.num_cars,)).copy()
         self._s, self._d, self._seg = self._project(self.pose[:, :2], None)
 
-    def _project(self, xy: np.ndarray, hint, window: int = 3):
+    def _project(self, xy: np.ndarray, hint, window: int = 3, cars=None):
         """Arc length, lateral offset and segment of every car; sets ``self._normal``.
 
         With ``hint`` (the segments of the previous physics step) only the
@@ -228,23 +228,31 @@ class RaceBatch:
                 g = self._groups[k]
                 s[g], d[g], seg[g], self._normal[g] = t.project(xy[g])
             return s, d, seg
+        s, d, seg, self._normal = self._project_near(xy, hint, window, slice(None))
+        return s, d, seg
+
+    def _project_near(self, xy: np.ndarray, hint: np.ndarray, window: int, cars):
+        """:meth:`_project` with a hint, for the cars ``cars`` (an index) only; returns the normal.
+
+        Each car's projection reads only its own row, so a subset gives the
+        same values as projecting every car and keeping that subset.
+        """
         offsets = np.arange(-window, window + 1)[None, :]
-        local = (hint[:, None] + offsets) % self._n_points
-        cand = local + self._point_base
+        local = (hint[:, None] + offsets) % self._n_points[cars]
+        cand = local + self._point_base[cars]
         a = self._all_points[cand]
         t = self._all_tangents[cand]
         rel = xy[:, None, :] - a
-        along = np.clip((rel * t).sum(-1), 0.0, self._spacing[:, None])
+        along = np.clip((rel * t).sum(-1), 0.0, self._spacing[cars][:, None])
         err = rel - along[..., None] * t
         best = (err * err).sum(-1).argmin(axis=1)
-        rows = np.arange(self.num_cars)
+        rows = np.arange(len(xy))
         tb = t[rows, best]
         normal = np.stack([-tb[:, 1], tb[:, 0]], axis=1)
         d = (rel[rows, best] * normal).sum(-1)
         seg = local[rows, best]
-        s = np.mod(seg * self._spacing + along[rows, best], self._lengths)
-        self._normal = normal
-        return s, d, seg
+        s = np.mod(seg * self._spacing[cars] + along[rows, best], self._lengths[cars])
+        return s, d, seg, normal
 
     # ------------------------------------------------------------------ stepping
 
@@ -311,12 +319,11 @@ class RaceBatch:
             self.collisions[hit] += into > 0
             cos2 = (h * out).sum(1) ** 2
             v[hit] = np.where(v_normal > 0, v[hit] * (1 - (1 + car.restitution) * cos2), v[hit])
-            normal_before = self._normal
-            s2, d2, seg2 = self._project(np.stack([x, y], axis=1), seg)
-            s = np.where(hit, s2, s)
-            d = np.where(hit, d2, d)
-            seg = np.where(hit, seg2, seg)
-            self._normal = np.where(hit[:, None], self._normal, normal_before)
+            # Only the cars put back against the wall moved: project those again.
+            xy_hit = np.stack([x[hit], y[hit]], axis=1)
+            s[hit], d[hit], seg[hit], self._normal[hit] = self._project_near(
+                xy_hit, seg[hit], 3, hit
+            )
         ds = s - self._s
         half = self._lengths / 2
         ds = np.where(ds > half, ds - self._lengths, np.where(ds < -half, ds + self._lengths, ds))
