@@ -10,7 +10,15 @@ from environment.race.driver import PurePursuitDriver
 from environment.race.render import Renderer, downsample_luminance
 from environment.race.reward import race_score
 from environment.race.simulator import RaceBatch, RaceConfig
-from environment.race.tracks import builtin_tracks, make_track, mirror_track
+from environment.race.tracks import (
+    builtin_tracks,
+    get_track,
+    make_track,
+    mirror_track,
+    register_mirror_pair,
+    register_track,
+    registered_tracks,
+)
 from environment.race.vector import PixelRaceVectorEnv
 from thesis_lib.objective import race_fitness
 
@@ -276,6 +284,38 @@ def test_user_track_and_clear_errors():
         batch.step(np.zeros((2, 2)))
     with pytest.raises(ValueError, match="not finite"):
         batch.step(np.array([[np.nan, 0.0]]))
+
+
+def test_mirror_of_an_unregistered_track_races_and_sees_the_flipped_view():
+    """Exercise 2 of notebook 00: only the mirror is registered, its original never is."""
+    square = [(0, 0), (60, 0), (80, 20), (80, 60), (60, 80), (0, 80), (-20, 60), (-20, 20)]
+    original = make_track("never_registered", square)
+    register_track(mirror_track(original, "never_registered_mirror"))
+    assert "never_registered" not in registered_tracks()
+    env = gymnasium.make("PixelRace-v0", track="never_registered_mirror")
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, terminated, _, info = env.step(np.array([0.0, 1.0], np.float32))
+    env.close()
+    assert info["distance"] > 0 and not terminated
+    pose = random_poses(original, 6)
+    view = Renderer([original]).render(pose, np.zeros(6, int))
+    twin = Renderer([get_track("never_registered_mirror")]).render(
+        pose * [1, -1, -1], np.zeros(6, int)
+    )
+    diff = np.abs(twin.astype(int) - view[:, :, ::-1].astype(int))
+    assert (diff > 2).mean() < 0.002 and diff.mean() < 0.3
+
+
+def test_register_mirror_pair_registers_a_track_and_its_exact_mirror():
+    square = [(0, 0), (60, 0), (80, 20), (80, 60), (60, 80), (0, 80), (-20, 60), (-20, 20)]
+    names = register_mirror_pair(make_track("pair_square", square), "pair_square_mirror")
+    assert names == ("pair_square", "pair_square_mirror")
+    original, twin = (get_track(name) for name in names)
+    np.testing.assert_array_equal(twin.points, original.points * [1, -1])
+    assert twin.mirror_of == "pair_square"
+    with pytest.raises(ValueError, match="built-in track name"):
+        register_mirror_pair(make_track("track_a", square), "elsewhere")
 
 
 def test_committed_training_images_are_what_the_capture_script_makes():

@@ -13,7 +13,7 @@ from them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -306,18 +306,30 @@ def _store_cached(track: Track, r: TrackRaster) -> None:
 _BAKED: dict[str, tuple[Track, TrackRaster]] = {}
 
 
+def _original_of(mirror: Track) -> Track:
+    """The track that ``mirror`` mirrors (y -> -y), whether or not it was registered.
+
+    A mirror carries its original's whole geometry, so the original is rebuilt
+    from it when no track of that name (or only one with other points) is known:
+    a mirror of an unregistered track races like any other.
+    """
+    from environment.race.tracks import builtin_tracks, registered_tracks
+
+    flip = np.array([1.0, -1.0])
+    known = {**builtin_tracks(), **registered_tracks()}.get(mirror.mirror_of)
+    if known is not None and np.array_equal(known.points * flip, mirror.points):
+        return known
+    return replace(mirror, name=mirror.mirror_of, points=mirror.points * flip, mirror_of=None)
+
+
 def _bake_cached(name: str, track: Track) -> TrackRaster:
     hit = _BAKED.get(name)
     if hit is not None and hit[0] is track:
         return hit[1]
     if track.mirror_of is not None:
-        from environment.race.tracks import get_track
-
-        original = get_track(track.mirror_of)
-        if np.array_equal(original.points * np.array([1.0, -1.0]), track.points):
-            raster = _mirror_raster(bake_track(original))
-            _BAKED[name] = (track, raster)
-            return raster
+        raster = _mirror_raster(bake_track(_original_of(track)))
+        _BAKED[name] = (track, raster)
+        return raster
     cached = _load_cached(track)
     if cached is not None:
         _BAKED[name] = (track, cached)

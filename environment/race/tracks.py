@@ -304,6 +304,19 @@ def register_track(track: Track) -> None:
     _USER_TRACKS[track.name] = track
 
 
+def registered_tracks() -> dict[str, Track]:
+    """The user's tracks registered with :func:`register_track`, by name (a copy)."""
+    return dict(_USER_TRACKS)
+
+
+def register_mirror_pair(track: Track, mirror_name: str) -> tuple[str, str]:
+    """Register ``track`` and its mirror image (:func:`mirror_track`) as ``mirror_name``,
+    the pair of Section 5.2 that a race fitness takes the minimum over; returns the two names."""
+    register_track(track)
+    register_track(mirror_track(track, mirror_name))
+    return track.name, mirror_name
+
+
 def get_track(name_or_track: str | Track) -> Track:
     """Look up a track by name (built-in or registered), or pass a :class:`Track` through."""
     if isinstance(name_or_track, Track):
