@@ -4,13 +4,18 @@ A notebook's ``parameters`` cell picks a ``budget`` by name: ``"quick"`` for CI
 and a first look, ``"thesis"`` for the thesis's own scale. What each name means
 for a notebook is here, so the notebooks, the command line and the tests read
 the same numbers. :func:`knobs` looks one up and says what to do with an
-unknown name.
+unknown name; :func:`start_notebook` is every notebook's first call, and
+:func:`scaled_down_label` names a run smaller than the thesis's.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+if TYPE_CHECKING:  # torch only for the hint: the command line imports this module
+    import torch
 
 BUDGET_NAMES = ("quick", "thesis")
 """The budgets every notebook knows, quickest first."""
@@ -75,3 +80,49 @@ def knobs(budgets: Mapping[str, Mapping[str, Any]], budget: str) -> dict[str, An
     if budget not in budgets:
         raise ValueError(f"budget must be one of {sorted(budgets)}, got {budget!r}")
     return dict(budgets[budget])
+
+
+def _check_budget(budget: str) -> None:
+    if budget not in BUDGET_NAMES:
+        raise ValueError(f"budget must be one of {list(BUDGET_NAMES)}, got {budget!r}")
+
+
+class NotebookStart(NamedTuple):
+    """What :func:`start_notebook` settled: unpack it as ``results_dir, show_progress, device``."""
+
+    results_dir: Path
+    """The notebook's results folder, absolute and created."""
+    show_progress: bool
+    """Whether long loops show a tqdm bar."""
+    device: torch.device
+    """The device :func:`thesis_lib.seeding.seed_everything` chose."""
+
+
+def start_notebook(
+    budget: str, seed: int, results_dir: str | Path, show_progress: bool | None = None
+) -> NotebookStart:
+    """The shared start of notebooks 00-03, after their ``parameters`` cell.
+
+    Checks that ``budget`` is one of :data:`BUDGET_NAMES`, makes ``results_dir``
+    absolute and creates it, seeds ``random``, ``numpy`` and ``torch`` with ``seed``,
+    and turns progress bars on at the thesis budget when ``show_progress`` is None
+    (long runs show progress; quick runs keep the executed notebook short). Prints
+    one line saying so.
+    """
+    from thesis_lib.seeding import seed_everything
+
+    _check_budget(budget)
+    device = seed_everything(seed)
+    results_dir = Path(results_dir).resolve()
+    results_dir.mkdir(parents=True, exist_ok=True)
+    progress = budget == "thesis" if show_progress is None else bool(show_progress)
+    print(f"budget={budget}, seed={seed}, device={device}, results in {results_dir}")
+    return NotebookStart(results_dir, progress, device)
+
+
+def scaled_down_label(budget: str, detail: str) -> str | None:
+    """A run's label when it is smaller than the thesis's, e.g. ``"Quick run (population 32,
+    12 generations)"``, and None at the thesis budget; its thesis items then say "differs"
+    (:mod:`thesis_lib.chapter7_items`)."""
+    _check_budget(budget)
+    return None if budget == "thesis" else f"Quick run ({detail})"
