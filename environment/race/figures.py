@@ -5,7 +5,9 @@
 * :func:`figure_5_2` -- the layouts of the two mirror-image tracks
   (Figure 5.2), optionally with the path of a car overlaid.
 
-Both take optional matplotlib axes and return the figure.
+Both take optional matplotlib axes and return the figure. :func:`mirror_views`
+gives the frames that show the mirror symmetry of Section 5.2 (notebook 00,
+Exercise 1).
 """
 
 from __future__ import annotations
@@ -17,9 +19,10 @@ from environment.race.render import Renderer, downsample_luminance
 from environment.race.tracks import Track, builtin_tracks, get_track
 
 
-def default_pose(track: Track, arc_length: float = 40.0) -> np.ndarray:
-    """A pose on the centreline ``arc_length`` metres past the start, facing forward."""
-    p, t = track.point_at(np.array([arc_length]))
+def default_pose(track: Track | str, arc_length: float = 40.0) -> np.ndarray:
+    """A pose on the centreline of ``track`` (a :class:`Track` or a track's name)
+    ``arc_length`` metres past the start, facing forward."""
+    p, t = get_track(track).point_at(np.array([arc_length]))
     return np.array([p[0, 0], p[0, 1], np.arctan2(t[0, 1], t[0, 0])])
 
 
@@ -102,6 +105,22 @@ def figure_5_2(tracks=("track_a", "track_b"), paths=None, axes=None):
     return fig
 
 
+def mirror_views(pose_a, pose_b) -> tuple[dict[str, np.ndarray], float]:
+    """The 64x64 views that test a mirrored pose (Section 5.2; notebook 00, Exercise 1).
+
+    Renders ``track_a`` at ``pose_a`` and ``track_b`` at ``pose_b`` (each ``(x, y, heading)``)
+    and returns the frames ``{"track_a", "track_a flipped", "track_b, your pose"}`` with the
+    mean absolute difference, in grey levels, between the flipped ``track_a`` view and the
+    ``track_b`` one: 0 when ``pose_b`` is the mirror image of ``pose_a``.
+    """
+    tracks = builtin_tracks()
+    view_a = Renderer([tracks["track_a"]]).render(np.asarray(pose_a)[None], [0])[0]
+    view_b = Renderer([tracks["track_b"]]).render(np.asarray(pose_b)[None], [0])[0]
+    gap = float(np.abs(view_a[:, ::-1].astype(float) - view_b).mean())
+    views = {"track_a": view_a, "track_a flipped": view_a[:, ::-1], "track_b, your pose": view_b}
+    return views, gap
+
+
 def driver_paths(tracks=("track_a", "track_b"), control_steps: int = 500) -> list[np.ndarray]:
     """Positions of the built-in driver over ``control_steps`` on each track."""
     from environment.race.driver import PurePursuitDriver
@@ -124,4 +143,5 @@ __all__ = [
     "driver_paths",
     "figure_5_1",
     "figure_5_2",
+    "mirror_views",
 ]

@@ -6,6 +6,7 @@
   in 3-D at several generations of a run.
 * :func:`fitness_panels` -- a grid of max/mean-per-generation panels, one per
   configuration (Figure 7.4 uses it for the 2x2 RNN grid).
+* :func:`image_grid` and :func:`image_row` -- grayscale images with their names.
 
 Every function takes logbooks as DataFrames indexed by generation with ``max``
 and ``mean`` columns (``NeuroevolutionResult.logbook_frame()``) and returns a
@@ -174,19 +175,33 @@ def fitness_panels(
 
 
 def image_grid(
-    images: np.ndarray, names: Sequence[str] | None = None, ncols: int = 10, title: str = ""
+    images: np.ndarray,
+    names: Sequence[str] | None = None,
+    ncols: int = 10,
+    title: str = "",
+    inches: float = 1.1,
+    fontsize: float = 6,
 ) -> Figure:
-    """The training images (Section 7.2) as a grid of grayscale thumbnails."""
+    """The training images (Section 7.2) as a grid of grayscale thumbnails, ``inches`` wide."""
     images = np.asarray(images)
     nrows = int(np.ceil(len(images) / ncols))
-    fig, axes = plt.subplots(nrows, ncols, figsize=(1.1 * ncols, 1.25 * nrows), squeeze=False)
+    size = (inches * ncols, (inches + 0.15) * nrows)
+    fig, axes = plt.subplots(nrows, ncols, figsize=size, squeeze=False)
     for k, ax in enumerate(axes.flat):
         ax.axis("off")
         if k < len(images):
             ax.imshow(images[k], cmap="gray", vmin=0, vmax=255)
             if names is not None:
-                ax.set_title(str(names[k]).removesuffix(".png"), fontsize=6)
+                ax.set_title(str(names[k]).removesuffix(".png"), fontsize=fontsize)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def image_row(frames: Mapping[str, np.ndarray], inches: float = 2.4) -> Figure:
+    """Grayscale frames side by side, each titled by its key (notebook 00: what the race
+    servers stream, a robot's next states, a view beside its mirror image)."""
+    if not frames:
+        raise ValueError("image_row: no frames to show; pass {title: (H, W) uint8 frame}")
+    return image_grid(np.stack(list(frames.values())), list(frames), len(frames), "", inches, 9)
