@@ -245,3 +245,41 @@ def test_separation_describes_how_an_individual_spreads_the_images(images):
     assert summary["images at zero"] == int((np.abs(unit).sum(axis=1) == 0).sum())
     all_zero = objective.separation(np.zeros(N_PARAMETERS))
     assert all_zero["images at zero"] == len(unit) and all_zero["fitness"] == 0.0
+
+
+def test_seeded_sweeps_are_the_single_seed_sweeps_side_by_side(tmp_path):
+    from thesis_lib.compressor import run_mutation_sweep, run_seeded_sweeps
+    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
+
+    hp = NeuroevolutionHyperparameters(population_size=6, tournament_size=2, generations=2)
+    raw = road_images(4, seed=7)
+    sweeps = run_seeded_sweeps(raw, hp, (0.1, 0.5), seeds=(3, 4), checkpoint_dir=tmp_path)
+    assert list(sweeps) == [3, 4] and all(list(s) == [0.1, 0.5] for s in sweeps.values())
+    alone = run_mutation_sweep(raw, hp, (0.1, 0.5), seed=4)
+    assert [r.best_fitness for r in sweeps[4].values()] == [r.best_fitness for r in alone.values()]
+    assert len(list(tmp_path.glob("cnn_seed4_*.npz"))) == 2
+
+
+def test_save_best_compressor_saves_the_fittest_run_and_where_it_came_from(tmp_path, images):
+    import json
+
+    from thesis_lib.compressor import load_compressor, run_variant, save_best_compressor
+    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
+
+    hp = NeuroevolutionHyperparameters(population_size=6, tournament_size=2, generations=1)
+    runs = {0.1: run_variant(images, hp, seed=1), 0.5: run_variant(images, hp, seed=2)}
+    best_p = max(runs, key=lambda p: runs[p].best_fitness)
+    paths = save_best_compressor(runs, tmp_path, "quick", 0, 1.006, "data/training_images/")
+    assert [p.name for p in paths] == ["best_cnn.pt", "best_cnn.npy", "best_cnn.json"]
+    np.testing.assert_array_equal(
+        np.load(paths[1]), runs[best_p].best_individual.astype(np.float32)
+    )
+    with torch.no_grad():
+        features = load_compressor(paths[0])(images)
+    torch.testing.assert_close(features, single_features(runs[best_p].best_individual, images))
+    record = json.loads(paths[2].read_text())
+    assert record["fitness"] == runs[best_p].best_fitness
+    assert record["mutation_probability"] == best_p and record["fitness_ceiling"] == 1.006
+    assert record["run_seed"] == runs[best_p].hyperparameters.seed
+    assert list(record)[:3] == ["fitness", "mutation_probability", "budget"]
+    assert record["initialisation"].startswith("uniform in [-1.5, 1.5]")

@@ -50,3 +50,27 @@ def test_bad_settings_and_objectives_raise_clear_errors():
         one_plus_lambda(hill, np.zeros((2, 2)))
     with pytest.raises(ValueError, match="one fitness per row"):
         one_plus_lambda(lambda p: np.zeros(1), np.zeros(4), offspring=3, evaluations=10)
+
+
+def test_cma_es_says_so_and_returns_none_without_cma(monkeypatch, capsys):
+    import sys
+
+    from thesis_lib.evolution_strategy import cma_es
+
+    monkeypatch.setitem(sys.modules, "cma", None)  # import cma now raises ImportError
+    assert cma_es(hill, np.zeros(4), 0.5, population_size=8, evaluations=80) is None
+    assert "`cma` is not installed" in capsys.readouterr().out
+
+
+def test_cma_es_climbs_the_hill_within_its_budget_and_stops_at_the_target():
+    pytest.importorskip("cma")
+    from thesis_lib.evolution_strategy import cma_es
+
+    result = cma_es(hill, np.zeros(4), 1.0, population_size=8, evaluations=1600, seed=1)
+    assert np.allclose(result.best, TOP, atol=0.05)
+    assert result.best_fitness == pytest.approx(hill(result.best[None])[0])
+    assert result.evaluations <= 1600 and result.history["best fitness"].is_monotonic_increasing
+    early = cma_es(hill, np.zeros(4), 1.0, population_size=8, evaluations=1600, target=-1.0)
+    assert early.best_fitness >= -1.0 and early.evaluations < result.evaluations
+    with pytest.raises(ValueError, match="less than one generation"):
+        cma_es(hill, np.zeros(4), 1.0, population_size=8, evaluations=7)

@@ -80,3 +80,21 @@ def test_unreadable_png_names_the_file(tmp_path):
     (folder / "track_b_99.png").write_bytes(b"not a png")
     with pytest.raises(ValueError, match=r"track_b_99\.png is not a readable image"):
         training_images(folder, expected_count=3)
+
+
+def test_stand_ins_replace_only_the_missing_default_set(tmp_path, monkeypatch, capsys):
+    from thesis_lib.data import images as module
+    from thesis_lib.data.images import training_images_or_stand_ins
+
+    images, names = write_set(tmp_path / "set")
+    loaded, loaded_names, source = training_images_or_stand_ins(tmp_path / "set")
+    assert source == str(tmp_path / "set") and loaded_names == sorted(names)
+    np.testing.assert_array_equal(loaded, images[np.argsort(names)])
+    monkeypatch.setattr(module, "DEFAULT_FOLDER", tmp_path / "nowhere")
+    stand_ins, stand_in_names, source = training_images_or_stand_ins(seed=4)
+    np.testing.assert_array_equal(stand_ins, synthetic_road_images(40, seed=4))
+    assert stand_in_names[0] == "track_a_00.png" and stand_in_names[-1] == "track_b_19.png"
+    assert track_labels(stand_in_names).tolist() == [0] * 20 + [1] * 20
+    assert source.startswith("synthetic") and "NOTE:" in capsys.readouterr().out
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        training_images_or_stand_ins(tmp_path / "also_nowhere")

@@ -254,3 +254,50 @@ def test_compare_runs_sets_runs_side_by_side(objective):
         assert table.loc[name, "final mean"] == round(frame["mean"].iloc[-1], 4)
         assert table.loc[name, "evaluations"] == frame["nevals"].sum()
     assert NeuroevolutionHyperparameters.field_names() >= {"elitism", "tournament_size", "seed"}
+
+
+@pytest.fixture(scope="module")
+def two_runs(objective):
+    hp = NeuroevolutionHyperparameters(population_size=6, tournament_size=2, generations=3)
+    return {
+        p: neuroevolution(N_PARAMETERS, objective, hp.replace(mutation_probability=p, seed=k))
+        for k, p in enumerate((0.1, 0.5))
+    }
+
+
+def test_stacked_logbooks_label_every_generation_of_every_run(two_runs):
+    from thesis_lib.neuroevolution import stacked_logbooks
+
+    keyed = {(7, p): run for p, run in two_runs.items()}
+    frame = stacked_logbooks(keyed, ("seed", "mutation_probability"))
+    assert len(frame) == 2 * 4 and list(frame.columns[-2:]) == ["seed", "mutation_probability"]
+    assert frame.index.tolist() == [0, 1, 2, 3] * 2 and (frame["seed"] == 7).all()
+    late = frame[frame["mutation_probability"] == 0.5]
+    assert late["max"].tolist() == two_runs[0.5].logbook_frame()["max"].tolist()
+    with pytest.raises(ValueError, match="key parts"):
+        stacked_logbooks(keyed, ("seed",))
+
+
+def test_best_fitness_of_sweep_and_the_final_relu_table(two_runs):
+    from thesis_lib.tables import best_fitness_of_sweep, final_relu_hypothesis
+
+    table = best_fitness_of_sweep(two_runs, ceiling=2.0)
+    assert table["kit best fitness"].tolist() == [r.best_fitness for r in two_runs.values()]
+    generations = [int(np.argmax(r.generation_best_fitness)) for r in two_runs.values()]
+    assert table["generation of kit best"].tolist() == generations
+    assert table["kit / ceiling"].tolist() == [r.best_fitness / 2.0 for r in two_runs.values()]
+    hypothesis = final_relu_hypothesis(0.83, 1.07, 1.30)
+    assert hypothesis["kit best fitness"].tolist() == [0.83, 1.07, 1.30]
+    assert hypothesis["network"].iloc[1] == "without ReLU 4"
+
+
+def test_show_table_displays_the_markdown_table(monkeypatch):
+    import IPython.display
+
+    from thesis_lib.tables import show_table
+
+    shown = []
+    monkeypatch.setattr(IPython.display, "display", shown.append)
+    show_table(pd.DataFrame({"a": [1.5], "b": ["x"]}))
+    assert [type(s).__name__ for s in shown] == ["Markdown"]
+    assert shown[0].data.strip() == "| a | b |\n|---|---|\n| 1.5 | x |"

@@ -49,7 +49,7 @@ than a random one, with bit-identical fitness. The flat layout is that of
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -418,6 +418,31 @@ def run_mutation_sweep(
     )
 
 
+def run_seeded_sweeps(
+    images: np.ndarray | torch.Tensor,
+    hyperparameters: Any,
+    mutation_probabilities: Sequence[float] = THESIS_MUTATION_PROBABILITIES,
+    seeds: Sequence[int] = (0,),
+    checkpoint_dir: str | Path | None = None,
+    progress: bool = False,
+) -> dict[int, dict[float, Any]]:
+    """Section 7.6.1's sweep (:func:`run_mutation_sweep`) once per seed, for Figure 7.2's
+    spread over seeds (the thesis ran each setting once). Returns
+    ``{seed: {mutation probability: NeuroevolutionResult}}``, checkpointed and resumed
+    as :func:`run_mutation_sweep` does."""
+    return {
+        int(s): run_mutation_sweep(
+            images,
+            hyperparameters,
+            mutation_probabilities,
+            seed=int(s),
+            checkpoint_dir=checkpoint_dir,
+            progress=progress,
+        )
+        for s in seeds
+    }
+
+
 def run_variant(
     images: np.ndarray | torch.Tensor,
     hyperparameters: Any,
@@ -465,6 +490,40 @@ def save_compressor(vector: np.ndarray, path: str | Path) -> Path:
     torch.save(model.state_dict(), path)
     np.save(path.with_suffix(".npy"), np.asarray(vector, dtype=np.float32))
     return path
+
+
+def save_best_compressor(
+    runs: Mapping[float, Any],
+    results_dir: str | Path,
+    budget: str,
+    seed: int,
+    ceiling: float,
+    images: str,
+) -> list[Path]:
+    """Save the fittest compressor of a sweep (``{mutation probability: result}``) for
+    notebook 02, Algorithm 1's line 11: ``<results_dir>/best_cnn.pt`` and ``best_cnn.npy``
+    (:func:`save_compressor`) and ``best_cnn.json``, which records where it came from: its
+    fitness and mutation probability, the notebook's ``budget`` and ``seed``, the run's
+    own seed, the fitness ``ceiling``, the initialisation, the image scaling and where the
+    ``images`` came from. Returns the three paths."""
+    from thesis_lib.files import atomic_write_json
+
+    mutpb = max(runs, key=lambda p: runs[p].best_fitness)
+    best = runs[mutpb]
+    path = save_compressor(best.best_individual, Path(results_dir) / BEST_CNN_FILE)
+    record = {
+        "fitness": best.best_fitness,
+        "mutation_probability": mutpb,
+        "budget": budget,
+        "seed": seed,
+        "run_seed": best.hyperparameters.seed,
+        "fitness_ceiling": ceiling,
+        "initialisation": best.hyperparameters.initialisation_description(),
+        "image_scaling": "x / 255",
+        "images": images,
+        "format": "CNNCompressor state_dict (torch.save); best_cnn.npy: flat vector",
+    }
+    return [path, path.with_suffix(".npy"), atomic_write_json(path.with_suffix(".json"), record)]
 
 
 def load_compressor(path: str | Path) -> CNNCompressor:

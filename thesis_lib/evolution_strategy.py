@@ -8,7 +8,8 @@ fit. ``σ`` adapts by a one-fifth success rule: it grows by a factor 1.5 after a
 generation whose best child beat the parent and shrinks by 1.5^(-1/4) after one
 that did not, so it stays the same on average when one generation in five
 succeeds. CMA-ES (the ``cma`` package, not a dependency of this kit) also adapts
-the shape of the search distribution; this strategy is what is left without it.
+the shape of the search distribution; this strategy is what is left without it,
+and :func:`cma_es` runs CMA-ES on the same interface when ``cma`` is installed.
 
 The objective has the interface of :mod:`thesis_lib.neuroevolution`'s evaluators:
 a ``(N, D)`` matrix in, ``(N,)`` fitness out, larger is better, so
@@ -40,6 +41,11 @@ class EvolutionStrategyResult:
     history: pd.DataFrame
     """One row per generation (0 = the start point): ``evaluations`` so far, the parent's
     ``best fitness`` after that generation, and the ``sigma`` used for the next one."""
+
+    @property
+    def evaluations(self) -> int:
+        """The objective's evaluations the run used."""
+        return int(self.history["evaluations"].iloc[-1])
 
 
 def one_plus_lambda(
@@ -85,4 +91,46 @@ def one_plus_lambda(
     return EvolutionStrategyResult(parent, parent_fitness, pd.DataFrame(rows))
 
 
-__all__ = ["EvolutionStrategyResult", "one_plus_lambda"]
+def cma_es(
+    objective: Callable[[np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    sigma: float,
+    population_size: int,
+    evaluations: int,
+    seed: int = 1,
+    target: float | None = None,
+) -> EvolutionStrategyResult | None:
+    """Maximise ``objective`` with CMA-ES from the optional ``cma`` package (the optional
+    exercises of notebooks 01 and 02), or None, saying so, when ``cma`` is not installed.
+
+    CMA-ES minimises, so it is told the negated fitness. It starts at ``x0`` with step
+    size ``sigma`` and ``population_size`` candidates per generation, and stops before a
+    generation would take the evaluations past ``evaluations``, or once the best fitness
+    reaches ``target``. ``seed`` is ``cma``'s own (it takes no 0). ``history`` has one row
+    per generation, as :func:`one_plus_lambda`'s has (``sigma`` is CMA-ES's overall step).
+    """
+    try:
+        import cma
+    except ImportError:
+        print("`cma` is not installed (pip install cma), so CMA-ES did not run.")
+        return None
+    options = {"popsize": population_size, "seed": seed, "verbose": -9}
+    es = cma.CMAEvolutionStrategy(np.asarray(x0, dtype=np.float64), sigma, options)
+    best, best_fitness, rows = np.asarray(x0, dtype=np.float64), -np.inf, []
+    while es.countevals + population_size <= evaluations and (
+        target is None or best_fitness < target
+    ):
+        candidates = np.array(es.ask())
+        fitness = np.asarray(objective(candidates), dtype=np.float64)
+        es.tell(list(candidates), list(-fitness))
+        if fitness.max() > best_fitness:
+            best, best_fitness = candidates[int(np.argmax(fitness))], float(fitness.max())
+        rows.append({"evaluations": es.countevals, "best fitness": best_fitness, "sigma": es.sigma})
+    if not rows:
+        raise ValueError(
+            f"evaluations = {evaluations} is less than one generation of {population_size}"
+        )
+    return EvolutionStrategyResult(best, best_fitness, pd.DataFrame(rows))
+
+
+__all__ = ["EvolutionStrategyResult", "cma_es", "one_plus_lambda"]

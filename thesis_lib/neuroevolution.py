@@ -386,6 +386,20 @@ def compare_runs(runs: Mapping[str, NeuroevolutionResult], digits: int = 4) -> p
     return pd.DataFrame(rows).set_index("run").round(digits)
 
 
+def stacked_logbooks(
+    runs: Mapping[tuple[Any, ...], NeuroevolutionResult], key_names: Sequence[str]
+) -> pd.DataFrame:
+    """Every run's logbook (indexed by generation) in one frame, each row labelled by its
+    run's key: ``key_names[i]`` is the column of the key's i-th part, e.g.
+    ``("mutation_probability", "tournament_size")`` for notebook 02's grid."""
+    frames = []
+    for key, run in runs.items():
+        if len(key) != len(key_names):
+            raise ValueError(f"run {key!r} has {len(key)} key parts; key_names are {key_names}")
+        frames.append(run.logbook_frame().assign(**dict(zip(key_names, key))))
+    return pd.concat(frames)
+
+
 # --------------------------------------------------------------------------- checkpoints
 
 CHECKPOINT_VERSION = 1

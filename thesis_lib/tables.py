@@ -142,6 +142,14 @@ def q_network_summary(model: QNetwork) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["Layer", "Input", "Output", "Parameters"])
 
 
+def show_table(frame: pd.DataFrame) -> None:
+    """Display ``frame`` in a notebook as the Markdown of :func:`to_markdown`, which reads the
+    same in the executed notebook, its HTML and the report."""
+    from IPython.display import Markdown, display
+
+    display(Markdown(to_markdown(frame)))
+
+
 def to_markdown(frame: pd.DataFrame, float_format: str = "{:.4g}") -> str:
     """Render a DataFrame as a GitHub markdown table without optional dependencies."""
 
@@ -437,6 +445,28 @@ def best_fitness_by_mutation(
             row["kit / ceiling"] = float(best[mutpb]) / ceiling
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def best_fitness_of_sweep(runs: Mapping[float, Any], ceiling: float) -> pd.DataFrame:
+    """:func:`best_fitness_by_mutation` of a sweep's ``{mutation probability: result}``: each
+    run's best fitness and the generation whose population first held it (notebook 01)."""
+    return best_fitness_by_mutation(
+        {p: r.best_fitness for p, r in runs.items()},
+        generations_to_best={p: int(np.argmax(r.generation_best_fitness)) for p, r in runs.items()},
+        ceiling=ceiling,
+    )
+
+
+def final_relu_hypothesis(published: float, without_relu: float, thesis: float) -> pd.DataFrame:
+    """Notebook 01's hypothesis check: the best fitness of Table 7.1's network (with ReLU 4),
+    of the same network without ReLU 4, and the thesis's reported best (1.30)."""
+    return pd.DataFrame(
+        [
+            {"network": "Table 7.1 (with ReLU 4)", "kit best fitness": published},
+            {"network": "without ReLU 4", "kit best fitness": without_relu},
+            {"network": "thesis (reported)", "kit best fitness": thesis},
+        ]
+    )
 
 
 def grid_wall_times(runs: Mapping[tuple[float, int], Any]) -> pd.DataFrame:

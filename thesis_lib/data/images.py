@@ -126,6 +126,28 @@ def training_images(
     return (images, names) if return_names else images
 
 
+def training_images_or_stand_ins(
+    folder: str | Path | None = None, seed: int = 0
+) -> tuple[np.ndarray, list[str], str]:
+    """The training images of Section 7.2 with their names and where they came from.
+
+    ``folder`` None loads ``data/training_images/``; when that set is missing, 40
+    :func:`synthetic_road_images` (``seed``) named ``track_a_00.png`` ... ``track_b_19.png``
+    take its place, and a NOTE says so. A ``folder`` you named must exist: it has no
+    stand-in, and its ``FileNotFoundError`` is raised. Returns ``(images, names, source)``.
+    """
+    try:
+        images, names = training_images(folder, return_names=True)
+    except FileNotFoundError as missing:
+        if folder is not None:
+            raise
+        print(f"NOTE: {missing}\nFalling back to 40 synthetic road images (not the simulator's).")
+        names = [f"track_{'ab'[k // 20]}_{k % 20:02d}.png" for k in range(EXPECTED_COUNT)]
+        stand_ins = synthetic_road_images(EXPECTED_COUNT, seed=seed)
+        return stand_ins, names, "synthetic stand-ins (training images missing)"
+    return images, names, str(folder or "data/training_images/")
+
+
 def track_labels(names: list[str]) -> np.ndarray:
     """Track of each image from its file name: 0 for ``track_a_*``, 1 for ``track_b_*``, -1 otherwise."""
     labels = []
