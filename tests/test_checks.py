@@ -221,3 +221,21 @@ def test_new_checks_report_a_student_bug_instead_of_raising(capsys):
         with pytest.raises(TypeError, match="function itself"):
             check(None)
     assert "not yet" in capsys.readouterr().out
+
+
+def test_elman_step_gaps_are_zero_for_the_right_step_and_not_for_a_wrong_one():
+    from thesis_lib.checks import elman_step_gaps
+
+    genes = np.random.default_rng(2).uniform(-1.5, 1.5, 33)
+    features = np.random.default_rng(3).uniform(0, 1, (8, 3))
+
+    def right(x, h, w_in, w_rec, b_h):
+        return np.tanh(w_in @ x + w_rec @ h + b_h)
+
+    def no_feedback(x, h, w_in, w_rec, b_h):
+        return np.tanh(w_in @ x + b_h)
+
+    gaps = elman_step_gaps(right, genes, features)
+    assert len(gaps) == 8 and max(gaps) < 1e-5  # the kit steps in float32
+    wrong = elman_step_gaps(no_feedback, genes, features)
+    assert wrong[0] < 1e-5 and max(wrong[1:]) > 1e-2  # h_0 = 0 hides the bug at step one

@@ -380,3 +380,44 @@ def test_a_replay_reports_its_check_the_driver_ratio_and_the_asphalt():
     table = run.terms_table()
     assert table["track"].tolist() == ["track_a", "track_b"]
     assert table["fitness"].tolist() == [250.0, 240.0]
+
+
+def test_evolution_settings_follow_the_budgets_and_section_7_6_2():
+    from thesis_lib.budgets import RNN_EVOLUTION
+    from thesis_lib.controller import evolution_settings
+
+    hp, config = evolution_settings("quick")
+    quick = RNN_EVOLUTION["quick"]
+    assert (hp.population_size, hp.generations) == (quick["population_size"], quick["generations"])
+    assert config.episode_steps == quick["episode_steps"] and config.speed_limit_kmh == 10.0
+    assert hp == NeuroevolutionHyperparameters.rnn_thesis(population_size=20, generations=10)
+    thesis_hp, thesis_config = evolution_settings("thesis")
+    assert (thesis_hp.population_size, thesis_config.episode_steps) == (96, 500)
+    assert (thesis_hp.elitism, thesis_hp.init_scheme) == (0, "uniform")
+    with pytest.raises(ValueError, match="budget must be one of"):
+        evolution_settings("medium")
+
+
+def test_config_description_names_the_races():
+    text = PolicyEvaluationConfig(episode_steps=120).description()
+    assert text == "races of 120 control steps (24 s) on track_a, track_b"
+
+
+def test_save_best_controller_saves_the_fittest_configuration(cnn, tmp_path):
+    import json
+
+    from thesis_lib.controller import run_variant, save_best_controller
+
+    hp = NeuroevolutionHyperparameters(population_size=4, tournament_size=2, generations=1)
+    runs = {(0.02, 2): run_variant(cnn, hp, SHORT, seed=1), (0.2, 2): run_variant(cnn, hp, SHORT)}
+    key = max(runs, key=lambda k: runs[k].best_fitness)
+    replay = evaluate_single(runs[key].best_individual, cnn, config=SHORT)
+    paths = save_best_controller(runs, replay, SHORT, tmp_path, "quick", 0, 30.5, "best_cnn.pt")
+    assert [p.name for p in paths] == ["rnn_best_controller.npy", "rnn_best_controller.json"]
+    np.testing.assert_array_equal(np.load(paths[0]), runs[key].best_individual)
+    record = json.loads(paths[1].read_text())
+    assert record["fitness"] == runs[key].best_fitness == replay.fitness
+    assert (record["mutation_probability"], record["tournament_size"]) == key
+    assert record["episode_steps"] == 12 and record["builtin_driver_fitness"] == 30.5
+    assert record["track_fitness"] == replay.track_fitness and record["cnn"] == "best_cnn.pt"
+    assert record["stays_on_track"] == replay.stays_on_track

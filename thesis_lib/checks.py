@@ -320,6 +320,34 @@ def check_elman_step(
     )
 
 
+def elman_step_gaps(
+    fn: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+    genes: np.ndarray,
+    features: np.ndarray,
+) -> list[float]:
+    """Step ``fn(x, h_prev, w_in, w_rec, b_h)`` (:func:`check_elman_step`) and the kit's
+    ``ElmanController`` side by side through ``features`` (``(T, 3)``, one row per control
+    step), both from h_0 = 0, with the weights of one controller's 33 ``genes`` in
+    ``ElmanController`` order (W_in, W_rec, b_h, W_out, b_out, matrices row-major;
+    Section 7.3). Returns the largest ``|h_t - kit h_t|`` of each step (notebook 02,
+    Exercise 1)."""
+    import torch
+
+    from thesis_lib.networks import ElmanController
+
+    genes = np.asarray(genes, dtype=np.float64)
+    w_in, w_rec, b_h = genes[0:9].reshape(3, 3), genes[9:18].reshape(3, 3), genes[18:21]
+    kit = ElmanController()
+    kit.load_population(torch.as_tensor(genes[None]))
+    kit.reset()
+    h, gaps = np.zeros(3), []
+    for x in np.asarray(features, dtype=np.float64):
+        kit(torch.as_tensor(x))
+        h = np.asarray(fn(x, h, w_in, w_rec, b_h), dtype=np.float64)
+        gaps.append(float(np.abs(h - kit.hidden[0].double().numpy()).max()))
+    return gaps
+
+
 def _control_change(actions: np.ndarray) -> float:
     """c = (1/K) sum_{k>=1} (|Δ steering_k| + |Δ acceleration_k|) / 2 (the reference)."""
     a = np.asarray(actions, dtype=np.float64)

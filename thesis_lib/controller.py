@@ -133,6 +133,14 @@ class PolicyEvaluationConfig:
     def replace(self, **changes: Any) -> PolicyEvaluationConfig:
         return dataclasses.replace(self, **changes)
 
+    def description(self) -> str:
+        """The races in words, e.g. "races of 120 control steps (24 s) on track_a, track_b"."""
+        seconds = self.episode_steps * self.race_config().control_dt
+        return (
+            f"races of {self.episode_steps} control steps ({seconds:.0f} s) on "
+            f"{', '.join(self.tracks)}"
+        )
+
 
 # --------------------------------------------------------------------------- the policy
 
@@ -696,6 +704,63 @@ def evaluation_fingerprint(cnn: CNNCompressor, config: PolicyEvaluationConfig) -
     digest.update(repr(config).encode())
     digest.update(repr(config.race_config()).encode())
     return digest.hexdigest()[:10]
+
+
+def evolution_settings(
+    budget: str,
+) -> tuple[NeuroevolutionHyperparameters, PolicyEvaluationConfig]:
+    """Notebook 02's Algorithm 2 at ``budget`` (Section 7.6.2;
+    :data:`thesis_lib.budgets.RNN_EVOLUTION`): the GA's hyperparameters (the budget's
+    population and generations, uniform initial genes in [-1.5, 1.5], no elitism, as
+    published) and the races (the budget's length, 10 km/h, both tracks)."""
+    from thesis_lib.budgets import RNN_EVOLUTION, knobs
+
+    settings = knobs(RNN_EVOLUTION, budget)
+    hp = NeuroevolutionHyperparameters.rnn_thesis(
+        population_size=settings["population_size"], generations=settings["generations"]
+    )
+    return hp, PolicyEvaluationConfig(episode_steps=settings["episode_steps"])
+
+
+def save_best_controller(
+    runs: dict[tuple[float, int], NeuroevolutionResult],
+    replay: ControllerRun,
+    config: PolicyEvaluationConfig,
+    results_dir: str | Path,
+    budget: str,
+    seed: int,
+    driver_fitness: float,
+    cnn_origin: str,
+) -> list[Path]:
+    """Save the fittest controller of the grid (``{(α3, α1): result}``; Algorithm 2's answer)
+    as ``<results_dir>/rnn_best_controller.npy``, the flat 33-vector in ``ElmanController``
+    order, and ``rnn_best_controller.json``, where it came from: its fitness, its ``replay``'s
+    per-track fitness and whether it stays on the track, its configuration, the notebook's
+    ``budget`` and ``seed``, the run's own seed, the races of ``config``, the built-in
+    driver's ``driver_fitness`` and the compressor's ``cnn_origin``. Returns the two paths."""
+    from thesis_lib.files import atomic_write_json
+
+    key = max(runs, key=lambda k: runs[k].best_fitness)
+    best = runs[key]
+    vector_path = Path(results_dir) / "rnn_best_controller.npy"
+    vector_path.parent.mkdir(parents=True, exist_ok=True)
+    np.save(vector_path, best.best_individual)
+    record = {
+        "fitness": best.best_fitness,
+        "track_fitness": replay.track_fitness,
+        "mutation_probability": key[0],
+        "tournament_size": key[1],
+        "budget": budget,
+        "seed": seed,
+        "run_seed": best.hyperparameters.seed,
+        "episode_steps": config.episode_steps,
+        "speed_limit_kmh": config.speed_limit_kmh,
+        "normalise_features": config.normalise_features,
+        "builtin_driver_fitness": driver_fitness,
+        "stays_on_track": replay.stays_on_track,
+        "cnn": cnn_origin,
+    }
+    return [vector_path, atomic_write_json(vector_path.with_suffix(".json"), record)]
 
 
 def run_configuration_grid(
