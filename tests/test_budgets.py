@@ -43,5 +43,6 @@ def test_start_notebook_refuses_an_unknown_budget_or_seed(tmp_path):
 def test_scaled_down_label_names_a_quick_run_and_is_none_at_the_thesis_budget():
     assert scaled_down_label("quick", "population 32") == "Quick run (population 32)"
     assert scaled_down_label("thesis", "population 32") is None
+    assert scaled_down_label("quick") == "Quick run"
     with pytest.raises(ValueError, match="budget must be one of"):
         scaled_down_label("Quick", "population 32")

@@ -100,3 +100,11 @@ def test_variant_config_sets_loop_and_fit_settings_and_refuses_unknown_names():
         "replay=accumulate,wiring=published"
     )
     assert "/" not in variant_name(softmax_temperature="a/b")
+
+
+def test_scaled_down_label_of_chapter_8():
+    from thesis_lib.chapter8 import scaled_down_label
+
+    assert scaled_down_label("thesis", 1.0) is None
+    assert scaled_down_label("thesis", 0.1) == "Scaled-down run (iteration_scale 0.1)"
+    assert scaled_down_label("quick", 0.02) == scaled_down_label("quick", 1.0) == "Quick run"

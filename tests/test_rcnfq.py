@@ -337,3 +337,21 @@ def test_bootstrap_sampling_draws_with_replacement_and_is_reproducible():
         .fit(data, progress=False)
         .train_loss
     )
+
+
+def test_experience_q_summary_reads_every_episode_and_tolerates_no_predictions():
+    from types import SimpleNamespace
+
+    from thesis_lib.rcnfq import experience_q_summary
+
+    episodes = [
+        SimpleNamespace(
+            actions=np.array([0, 0, 2]), q_predicted=np.array([0.5, 0.7, -1.0]), n_steps=3
+        ),
+        SimpleNamespace(actions=np.array([1, 1]), q_predicted=None, n_steps=2),
+    ]
+    q = experience_q_summary(SimpleNamespace(episodes=episodes))
+    first = q[(q.episode == 1) & (q.action == "forward")].iloc[0]
+    assert (first["mean"], first["max"], first["action_count"]) == (0.6, 0.7, 2)
+    second = q[(q.episode == 2) & (q.action == "backward")].iloc[0]
+    assert second["action_count"] == 2 and np.isnan(second["mean"])

@@ -294,3 +294,11 @@ def test_a_recorded_episode_replays_to_the_robot_path_it_drove(tmp_path):
     anim = robot_drive_animation({"episode 2": (episode.frames, poses)}, every=10)
     anim.save(tmp_path / "drive.gif", writer="pillow", fps=2, dpi=30)
     assert (tmp_path / "drive.gif").stat().st_size > 1000
+    from PIL import Image
+
+    from thesis_lib.plots.rcnfq import save_robot_drive
+
+    gif = save_robot_drive(config, run.experience, tmp_path / "both.gif", steps=20)
+    assert gif == tmp_path / "both.gif"
+    with Image.open(gif) as image:  # steps 0-20 of episodes 1 and 2, side by side
+        assert image.n_frames == 21 and image.width > image.height / 2

@@ -120,9 +120,11 @@ def start_notebook(
     return NotebookStart(results_dir, progress, device)
 
 
-def scaled_down_label(budget: str, detail: str) -> str | None:
+def scaled_down_label(budget: str, detail: str = "") -> str | None:
     """A run's label when it is smaller than the thesis's, e.g. ``"Quick run (population 32,
-    12 generations)"``, and None at the thesis budget; its thesis items then say "differs"
-    (:mod:`thesis_lib.chapter7_items`)."""
+    12 generations)"`` (``"Quick run"`` with no ``detail``), and None at the thesis budget;
+    its thesis items then say "differs" (:mod:`thesis_lib.chapter7_items`)."""
     _check_budget(budget)
-    return None if budget == "thesis" else f"Quick run ({detail})"
+    if budget == "thesis":
+        return None
+    return f"Quick run ({detail})" if detail else "Quick run"

@@ -35,6 +35,7 @@ import numpy as np
 import pandas as pd
 
 from environment.robot.robot import ACTION_NAMES
+from thesis_lib import budgets
 from thesis_lib.budgets import RCNFQ, knobs
 from thesis_lib.data.experience import (
     ExperienceSet,
@@ -67,6 +68,15 @@ def budget_settings(budget: str, iteration_scale: float | None = None) -> dict[s
         for key in ("sweep_every", "no_dropout_every"):
             settings[key] = max(1, round(thesis[key] * iteration_scale))
     return settings
+
+
+def scaled_down_label(budget: str, iteration_scale: float) -> str | None:
+    """Notebook 03's run label (:func:`thesis_lib.budgets.scaled_down_label`): None at the
+    thesis budget with the thesis's iterations, "Quick run" at the quick budget, and
+    "Scaled-down run (iteration_scale s)" at the thesis budget with fewer iterations."""
+    if budget == "thesis" and iteration_scale < 1:
+        return f"Scaled-down run (iteration_scale {iteration_scale:g})"
+    return budgets.scaled_down_label(budget)
 
 
 def experiment_config(

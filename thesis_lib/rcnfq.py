@@ -850,6 +850,19 @@ def q_prediction_summary(
     return pd.DataFrame(rows)
 
 
+def experience_q_summary(
+    experience: Any, action_names: tuple[str, ...] = ACTION_NAMES
+) -> pd.DataFrame:
+    """:func:`q_prediction_summary` of every episode of an ``experience`` (its ``episodes``
+    with ``actions`` and ``q_predicted``); an episode that recorded no predictions (data
+    from elsewhere) counts its actions and has NaN statistics (Table 8.5, Figure 8.6)."""
+    episodes = experience.episodes
+    q = [
+        e.q_predicted if e.q_predicted is not None else np.full(e.n_steps, np.nan) for e in episodes
+    ]
+    return q_prediction_summary([e.actions for e in episodes], q, action_names)
+
+
 __all__ = [
     "PRESETS",
     "TABLE_4_2_SYMBOLS",
@@ -857,6 +870,7 @@ __all__ = [
     "FittedQ",
     "KerasRMSprop",
     "RCNFQHyperparameters",
+    "experience_q_summary",
     "make_optimizer",
     "pattern_set",
     "preset",
