@@ -307,29 +307,22 @@ def robot_drive_animation(
     return anim
 
 
-def save_robot_drive(
-    config: Any,
-    experience: Any,
-    path: str | Path,
-    steps: int = 600,
-    episodes: Sequence[int] | None = None,
-) -> Path:
+def save_robot_drive(config: Any, experience: Any, path: str | Path, steps: int = 600) -> Path:
     """Save :func:`robot_drive_animation` of the first ``steps`` steps of the first and the
-    last episode (or ``episodes``, 0-based) of an ``experience`` recorded by
-    :func:`thesis_lib.rcnfq_online.run_online` with ``config``, as a GIF at ``path``
-    (6 frames a second, about 40 frames). Each drive is titled by its episode and ε; the
-    poses are replayed (:func:`thesis_lib.rcnfq_online.replay_poses`), so the data must
-    be the kit's own. Returns ``path``."""
+    last episode of an ``experience`` recorded by :func:`thesis_lib.rcnfq_online.run_online`
+    with ``config``, as a GIF at ``path`` (6 frames a second, one every ``steps // 40``
+    steps; notebook 03). Each drive is titled by its episode and ε; the poses are replayed
+    (:func:`thesis_lib.rcnfq_online.replay_poses`), so the data must be the kit's own.
+    Returns ``path``."""
     from thesis_lib.rcnfq_online import replay_poses
 
     shown = min(config.episode_length, steps)
-    chosen = (0, config.episodes - 1) if episodes is None else tuple(episodes)
     drives = {
         f"episode {i + 1} (ε = {config.epsilon_schedule[i]:g})": (
             experience.episodes[i].frames[: shown + 1],
             replay_poses(config, i, experience.episodes[i], shown),
         )
-        for i in chosen
+        for i in (0, config.episodes - 1)
     }
     anim = robot_drive_animation(drives, every=max(1, shown // 40))
     anim.save(path, writer="pillow", fps=6, dpi=60)
