@@ -238,6 +238,7 @@ def run_mutation_sweep(
     seed: int = 0,
     checkpoint_dir: str | Path | None = None,
     progress: bool = False,
+    scheduler: Any = None,
 ) -> dict[float, Any]:
     """Section 7.6.1: one NEUROEVOLUTION run of the compressor per mutation probability.
 
@@ -246,9 +247,12 @@ def run_mutation_sweep(
     With ``checkpoint_dir`` every run checkpoints each generation to ``cnn_seed<seed>_mutpb<p>.npz`` and
     resumes from it when present (so an interrupted sweep continues).
     Returns ``{mutation probability: NeuroevolutionResult}``.
+
+    ``scheduler`` (:func:`thesis_lib.dask_evaluation.connect`) runs every mutation
+    probability as one task on a Dask cluster, with the same results; the workers write
+    the checkpoints into ``checkpoint_dir`` (a folder every host sees at the same path).
     """
-    from thesis_lib.neuroevolution import neuroevolution
-    from thesis_lib.sweep import plan_runs, run_sequentially
+    from thesis_lib.sweep import plan_runs, run_on_client, run_sequentially
 
     objective = CompressorObjective(images)
     runs = plan_runs(
@@ -258,18 +262,44 @@ def run_mutation_sweep(
         checkpoint_name=lambda mutpb: f"cnn_seed{seed}_mutpb{mutpb:.2f}.npz",
         description=lambda mutpb: f"mutpb {mutpb:.2f}",
     )
+    if scheduler is not None:
+        from thesis_lib.dask_evaluation import connect
+
+        folder = None if checkpoint_dir is None else Path(checkpoint_dir).resolve()
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+        with connect(scheduler) as client:
+            return run_on_client(
+                client, runs, _sweep_run, (objective,), folder, progress, "mutation sweep"
+            )
     return run_sequentially(
         runs,
-        lambda run, checkpoint: neuroevolution(
-            N_PARAMETERS,
-            objective,
-            run.hyperparameters,
-            checkpoint_path=checkpoint,
-            resume=True,
-            progress=progress,
-            description=run.description,
+        lambda run, checkpoint: _sweep_run(
+            objective, run.hyperparameters, checkpoint, run.description, progress
         ),
         checkpoint_dir,
+    )
+
+
+def _sweep_run(
+    objective: CompressorObjective,
+    hyperparameters: Any,
+    checkpoint: str | Path | None,
+    description: str,
+    progress: bool = False,
+) -> Any:
+    """One run of :func:`run_mutation_sweep`, here or as a Dask task (resumes from its
+    checkpoint when there is one)."""
+    from thesis_lib.neuroevolution import neuroevolution
+
+    return neuroevolution(
+        N_PARAMETERS,
+        objective,
+        hyperparameters,
+        checkpoint_path=checkpoint,
+        resume=True,
+        progress=progress,
+        description=description,
     )
 
 

@@ -635,6 +635,7 @@ def run_configuration_grid(
     checkpoint_dir: str | Path | None = None,
     progress: bool = False,
     workers: int = 1,
+    scheduler: Any = None,
 ) -> dict[tuple[float, int], NeuroevolutionResult]:
     """Section 7.6.2: one Algorithm 2 run per (mutation probability, tournament size).
 
@@ -653,6 +654,13 @@ def run_configuration_grid(
     their checkpoints, and this process reads the finished runs back from them
     (a temporary folder when ``checkpoint_dir`` is None). A worker that dies
     raises ``BrokenProcessPool`` here instead of hanging.
+
+    ``scheduler`` (:func:`thesis_lib.dask_evaluation.connect`: ``"local"``, an address
+    such as ``"tcp://host:8786"`` or a ``distributed.Client``) runs every configuration
+    as one task on a Dask cluster instead, ``workers`` unused: the same worker function,
+    the frozen CNN and the config scattered once, and the same results. The checkpoints
+    are written by the workers into ``checkpoint_dir`` (a folder every host sees at the
+    same path; README, "Several machines").
     """
     if int(workers) < 1:
         raise ValueError(f"workers = {workers}: must be >= 1")
@@ -668,6 +676,23 @@ def run_configuration_grid(
         description=_describe,
         label=lambda key: f"{key[0]:.2f}/{key[1]}",
     )
+    if scheduler is not None:
+        from thesis_lib.dask_evaluation import connect
+        from thesis_lib.sweep import run_on_client
+
+        folder = None if checkpoint_dir is None else Path(checkpoint_dir).resolve()
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+        with connect(scheduler) as client:
+            return run_on_client(
+                client,
+                runs,
+                _grid_run,
+                (model_to_vector(cnn), config),
+                folder,
+                progress,
+                "configuration grid",
+            )
     if int(workers) == 1 or len(runs) == 1:
         evaluator = BatchedPolicyEvaluator(cnn, config)
         return run_sequentially(
@@ -717,11 +742,11 @@ def _describe(key: tuple[float, int]) -> str:
     return f"mutpb {key[0]:.2f} tournament {key[1]}"
 
 
-def _grid_run(vector, config, hp, checkpoint, description) -> None:
-    """One configuration of :func:`run_configuration_grid` in a worker process (no bar of
-    its own: the parent's bar shows every run)."""
+def _grid_run(vector, config, hp, checkpoint, description) -> NeuroevolutionResult:
+    """One configuration of :func:`run_configuration_grid` in a worker process or a Dask
+    task (no bar of its own: the parent's bar shows every run)."""
     cnn = vector_to_model(vector, CNNCompressor())
-    policy_search_neuroevolution(
+    return policy_search_neuroevolution(
         cnn, hp, config, checkpoint_path=checkpoint, resume=True, description=description
     )
 

@@ -4,9 +4,12 @@ Chapter 8 runs many fits that do not depend on each other (the Figure 8.2 sweep,
 other batch mode of Figures 8.3 and 8.4, Figure 8.7). A :class:`FitJob` names one:
 the agent file it starts from, the episode folders it fits, its hyperparameters
 and seed, and the folder it writes ``history.json`` and ``agent.pt`` to.
-:class:`FitRunner` runs jobs in this process or side by side in spawned worker
-processes (``thesis_lib.worker_pool``), and shows one progress bar over all of
-them, read from the progress files the workers write. Because a job reads its
+:class:`FitRunner` runs jobs in this process, side by side in spawned worker
+processes (``thesis_lib.worker_pool``), or as tasks on a Dask cluster
+(``client``, :mod:`thesis_lib.dask_evaluation`), and shows one progress bar over
+all of them, read from the progress files the workers write. On a cluster of
+several machines a job's folders must be visible at the same path on every
+host (a shared folder): its inputs and outputs are files. Because a job reads its
 inputs from files and seeds torch from its own seed, its numbers do not depend on
 which process runs it or what ran before; a finished job is read back, not rerun.
 """
@@ -115,18 +118,23 @@ class _ProgressFile:
 
 
 class FitRunner:
-    """Runs :class:`FitJob` s: in this process (``workers=1``), or side by side in
-    ``workers`` spawned processes. A worker that dies raises ``BrokenProcessPool``
-    from :meth:`result` instead of hanging; leaving the ``with`` block on an error
-    terminates the other workers."""
+    """Runs :class:`FitJob` s: in this process (``workers=1``), side by side in
+    ``workers`` spawned processes, or, given a Dask ``client``, as tasks on its
+    cluster (``workers`` unused). A process-pool worker that dies raises
+    ``BrokenProcessPool`` from :meth:`result` instead of hanging; leaving the
+    ``with`` block on an error terminates the other workers (cancels the other tasks).
+    A Dask worker that dies has its fit rescheduled by Dask, which resumes from the
+    fit's checkpoint; a cluster left without workers raises
+    :class:`~thesis_lib.dask_evaluation.NoWorkersError`."""
 
-    def __init__(self, workers: int = 1, progress: bool = True) -> None:
+    def __init__(self, workers: int = 1, progress: bool = True, client: Any = None) -> None:
         if int(workers) < 1:
             raise ValueError(f"workers = {workers}: must be >= 1")
         self.workers = int(workers)
         self.progress = progress
+        self.client = client
         self._pool: WorkerPool | None = None
-        self._jobs: dict[concurrent.futures.Future, FitJob] = {}
+        self._jobs: dict[Any, FitJob] = {}
         self._bar: Any = None
 
     def __enter__(self) -> Self:
@@ -137,6 +145,8 @@ class FitRunner:
     def __exit__(self, exc_type, exc, tb) -> None:
         if self._bar is not None:
             self._bar.close()
+        if self.client is not None and exc_type is not None:
+            self.client.cancel([f for f in self._jobs if not f.done()])
         if self._pool is None:
             return
         if exc_type is not None:
@@ -144,8 +154,15 @@ class FitRunner:
         else:
             self._pool.shutdown()
 
-    def submit(self, job: FitJob) -> concurrent.futures.Future:
-        if self._pool is None or job.done():
+    def submit(self, job: FitJob) -> Any:
+        if self.client is not None and not job.done():
+            from thesis_lib.dask_evaluation import task_key
+
+            _progress_path(job).unlink(missing_ok=True)
+            future = self.client.submit(
+                run_fit_job, job, pure=False, key=task_key(f"fit-{job.name}")
+            )
+        elif self._pool is None or job.done():
             future: concurrent.futures.Future = concurrent.futures.Future()
             future.set_result(run_fit_job(job, self.progress and not job.done()))
         else:
@@ -154,8 +171,21 @@ class FitRunner:
         self._jobs[future] = job
         return future
 
-    def result(self, future: concurrent.futures.Future, poll_s: float = 2.0) -> FitHistory:
+    def result(self, future: Any, poll_s: float = 2.0) -> FitHistory:
         """Wait for ``future``, showing every running job's progress meanwhile."""
+        if self.client is not None and not isinstance(future, concurrent.futures.Future):
+            from thesis_lib.dask_evaluation import RUN_TIMEOUT_S, wait_for
+
+            job = self._jobs[future]
+            (history,) = wait_for(
+                [future],
+                self.client,
+                timeout_s=RUN_TIMEOUT_S,
+                what=f"fit {job.name!r}",
+                on_poll=self._show,
+            )
+            self._show()
+            return history
         while not future.done():
             concurrent.futures.wait([future], timeout=poll_s)
             self._check_workers()
@@ -182,7 +212,7 @@ class FitRunner:
                     )
 
     def _show(self) -> None:
-        if not self.progress or self._pool is None:
+        if not self.progress or (self._pool is None and self.client is None):
             return
         total = sum(job.hyperparameters.iterations for job in self._jobs.values())
         done, running = 0, []

@@ -28,7 +28,12 @@ Randomness: DEAP's operators draw from Python's ``random``; initialisation draws
 from ``numpy.random.default_rng(seed)``. :func:`neuroevolution` seeds
 ``random``, ``numpy`` and ``torch`` from the hyperparameters' seed, and each
 checkpoint stores all three generators' states, so a resumed run ends exactly
-where an uninterrupted run ends.
+where an uninterrupted run ends. While a run lasts, DEAP's operators draw from the
+run's own ``random.Random`` (seeded as ``random.seed(seed)`` would seed the global
+one, so the numbers are the same) instead of the module's global generator: other
+threads of the process also draw from that one -- Dask's scheduler and workers pick
+workers and sample sizes with ``random`` -- and would shift the GA's numbers
+(:mod:`thesis_lib.dask_evaluation`).
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol, Self
 
+import deap.algorithms
 import numpy as np
 import pandas as pd
 import torch
@@ -400,6 +406,8 @@ class _State:
     generation_best: list[np.ndarray] = field(default_factory=list)
     generation_best_fitness: list[float] = field(default_factory=list)
     wall_time_s: float = 0.0
+    rng: random.Random = field(default_factory=random.Random)
+    """What DEAP's operators draw from during the run (:func:`_deap_draws_from`)."""
 
 
 def _matrix(individuals: Sequence[Any], n_genes: int) -> np.ndarray:
@@ -431,7 +439,7 @@ def save_checkpoint(path: str | Path, state: _State, hp: NeuroevolutionHyperpara
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     n_genes = len(state.population[0])
-    py_version, py_internal, py_gauss = random.getstate()
+    py_version, py_internal, py_gauss = state.rng.getstate()
     np_name, np_keys, np_pos, np_has_gauss, np_cached = np.random.get_state()
     meta = {
         "version": CHECKPOINT_VERSION,
@@ -511,6 +519,7 @@ def load_checkpoint(path: str | Path) -> tuple[_State, dict[str, Any]]:
     )
     version, internal, gauss = meta["random_state"]
     random.setstate((version, tuple(internal), gauss))
+    state.rng.setstate((version, tuple(internal), gauss))
     name, pos, has_gauss, cached = meta["numpy_state"]
     np.random.set_state((name, arrays["numpy_keys"], pos, has_gauss, cached))
     torch.set_rng_state(torch.from_numpy(arrays["torch_state"].copy()))
@@ -524,6 +533,25 @@ def _new_logbook() -> tools.Logbook:
     logbook = tools.Logbook()
     logbook.header = list(LOGBOOK_FIELDS)
     return logbook
+
+
+_DEAP_MODULES_DRAWING = (tools.selection, tools.crossover, tools.mutation, deap.algorithms)
+"""The DEAP modules whose operators the GA calls, each calling ``random.<function>``."""
+
+
+@contextlib.contextmanager
+def _deap_draws_from(generator: random.Random):
+    """Within the block, DEAP's selection, crossover, mutation and ``varAnd`` draw from
+    ``generator`` (it has the ``random`` module's functions as methods), so no other
+    thread's use of the global ``random`` can change a run."""
+    previous = [module.random for module in _DEAP_MODULES_DRAWING]
+    for module in _DEAP_MODULES_DRAWING:
+        module.random = generator
+    try:
+        yield
+    finally:
+        for module, original in zip(_DEAP_MODULES_DRAWING, previous):
+            module.random = original
 
 
 def _toolbox(hp: NeuroevolutionHyperparameters) -> base.Toolbox:
@@ -619,7 +647,8 @@ def neuroevolution(
         checkpoint_path: if given, the state is written there after every
             generation (atomically). With ``resume=True`` and an existing file,
             the run continues from it up to ``hyperparameters.generations``.
-        progress: show a tqdm bar with the generation, best and mean fitness.
+        progress: show a tqdm bar with the generation, best and mean fitness (and the Dask
+            dashboard of a :class:`~thesis_lib.dask_evaluation.DaskEvaluator` that has one).
 
     Returns:
         A :class:`NeuroevolutionResult`; ``best_individual`` is θ* (line 10).
@@ -652,6 +681,7 @@ def neuroevolution(
             population=population,
             hall_of_fame=tools.HallOfFame(hp.hall_of_fame_size, similar=np.array_equal),
             logbook=_new_logbook(),
+            rng=random.Random(hp.seed),  # the state random.seed(hp.seed) gives
         )
         _evaluate(evaluator, population, n_genes)
         state.hall_of_fame.update(population)
@@ -668,7 +698,10 @@ def neuroevolution(
         disable=not progress,
         leave=False,
     )
-    try:
+    # A Dask evaluator's dashboard (thesis_lib.dask_evaluation), beside the generation.
+    dashboard = {"dashboard": link} if (link := getattr(evaluator, "dashboard_link", None)) else {}
+    bar.set_postfix(gen=state.generation, **dashboard)
+    with contextlib.closing(bar), _deap_draws_from(state.rng):
         while state.generation < hp.generations:
             offspring = toolbox.select(state.population, len(state.population))
             offspring = varAnd(
@@ -688,13 +721,14 @@ def neuroevolution(
             last = state.logbook[-1]
             bar.update(1)
             bar.set_postfix(
-                gen=state.generation, best=f"{last['max']:.4g}", mean=f"{last['mean']:.4g}"
+                gen=state.generation,
+                best=f"{last['max']:.4g}",
+                mean=f"{last['mean']:.4g}",
+                **dashboard,
             )
             if checkpoint is not None:
                 state.wall_time_s = elapsed_before + time.perf_counter() - started
                 save_checkpoint(checkpoint, state, hp)
-    finally:
-        bar.close()
 
     state.wall_time_s = elapsed_before + time.perf_counter() - started
     hof = list(state.hall_of_fame)

@@ -81,6 +81,7 @@ import torch
 from tqdm import tqdm
 
 from environment.robot.reward import no_reward_parts
+from thesis_lib.dask_evaluation import connect
 from thesis_lib.data.experience import Episode, ExperienceSet, load_experience, write_experience
 from thesis_lib.files import atomic_write_json
 from thesis_lib.fit_jobs import FitJob, FitRunner
@@ -570,6 +571,7 @@ def run_online(
     workers: int = 1,
     progress: bool = True,
     stop_after_stage: int | None = None,
+    scheduler: Any = None,
 ) -> OnlineRun:
     """Run Algorithm 3 (:func:`rc_nfq`) on the simulated robot, or replay its fits on
     ``recorded`` episodes (e.g. the thesis's released data: episode i of the data is
@@ -584,20 +586,26 @@ def run_online(
         workers: fits run side by side in this many processes (results do not
             depend on it).
         progress: tqdm bars for the steps and the fits.
+        scheduler: run the fits as tasks on a Dask cluster instead of ``workers``
+            processes (:func:`thesis_lib.dask_evaluation.connect`: ``"local"``, an
+            address or a ``distributed.Client``); the episodes still run here. The run
+            folder must be visible at the same path on every worker (a shared folder
+            when the workers are on other machines). The results are the same.
         stop_after_stage: stop after this many new episodes and loop fits in
             total, as if the run crashed there (for tests and step-by-step use).
     """
     with contextlib.ExitStack() as stack:
         if checkpoint_dir is None:
             checkpoint_dir = stack.enter_context(tempfile.TemporaryDirectory())
-        folder = RunFolder(Path(checkpoint_dir), config)
+        folder = RunFolder(Path(checkpoint_dir).resolve(), config)
         if recorded is not None:
             config = replace(config, episodes=min(config.episodes, recorded.n_episodes))
             for i in range(config.episodes):
                 if not folder.has_episode(i):
                     episode = recorded.episodes[i]
                     folder.save_episode(i, episode, summarize_episode(episode, i, 0.0))
-        fits = stack.enter_context(FitRunner(workers, progress))
+        client = stack.enter_context(connect(scheduler))
+        fits = stack.enter_context(FitRunner(workers, progress, client=client))
         return rc_nfq(config, folder, fits, side_fits, progress, stop_after_stage)
 
 

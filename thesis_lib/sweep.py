@@ -13,7 +13,9 @@ Both are the same pattern, kept here:
   checkpoint;
 * :func:`run_in_workers` -- the runs side by side in spawned worker processes
   (:class:`WorkerPool`), each writing its checkpoint, with one progress bar read
-  from those checkpoints in this process.
+  from those checkpoints in this process;
+* :func:`run_on_client` -- the same worker function, one task per run, on a Dask
+  cluster (:mod:`thesis_lib.dask_evaluation`); each task returns its run's result.
 """
 
 from __future__ import annotations
@@ -126,9 +128,8 @@ def _watch(futures, folder: Path, runs, progress: bool, description: str, poll_s
     The bar is read from the runs' checkpoints (``checkpoint_progress``), so it
     shows in this process (a notebook's output) what the workers are doing.
     """
-    checkpoints = [folder / run.checkpoint_name for run in runs]
-    generations = [run.hyperparameters.generations for run in runs]
-    with tqdm(total=sum(generations), desc=description, disable=not progress) as bar:
+    with tqdm(disable=not progress) as bar:
+        show = _progress_bar(bar, folder, runs, description)
         pending = set(futures)
         while pending:
             done, pending = concurrent.futures.wait(
@@ -136,13 +137,85 @@ def _watch(futures, folder: Path, runs, progress: bool, description: str, poll_s
             )
             if any(f.exception() is not None for f in done):
                 return  # the caller's future.result() raises it
-            seen = [checkpoint_progress(c) for c in checkpoints]
-            bar.n = sum(min(s[0], g) for s, g in zip(seen, generations) if s)
-            bar.set_postfix_str(
-                "  ".join(
+            show()
+
+
+def _progress_bar(bar, folder: Path | None, runs, description: str, note: str = ""):
+    """A function that redraws ``bar`` from the runs' checkpoints in ``folder`` (the
+    generations done, each run's generation and best fitness; ``note`` first)."""
+    generations = [run.hyperparameters.generations for run in runs]
+    bar.total, bar.desc = sum(generations), description
+    checkpoints = [None if folder is None else folder / run.checkpoint_name for run in runs]
+
+    def show() -> None:
+        seen = [None if c is None else checkpoint_progress(c) for c in checkpoints]
+        bar.n = sum(min(s[0], g) for s, g in zip(seen, generations) if s)
+        bar.set_postfix_str(
+            "  ".join(
+                [note]
+                + [
                     f"{run.label}: gen {s[0]} max {s[1].get('max', float('nan')):.1f}"
                     for s, run in zip(seen, runs)
                     if s
-                )
+                ]
+            ).strip()
+        )
+        bar.refresh()
+
+    return show
+
+
+def run_on_client(
+    client: Any,
+    runs: Sequence[SweepRun],
+    worker: Callable[..., Any],
+    worker_args: Sequence[Any],
+    folder: Path | None,
+    progress: bool,
+    bar_description: str,
+) -> dict[Hashable, Any]:
+    """``{run.key: worker(*worker_args, run.hyperparameters, checkpoint, run.description)}``
+    with every run one task on the Dask ``client``.
+
+    ``worker_args`` (e.g. the frozen CNN and the race config) are scattered to the
+    workers once. With ``folder`` each run checkpoints to ``folder/<checkpoint_name>``
+    on the worker that runs it (the same path on every host: a shared folder, or a
+    single machine), so a run Dask reschedules after a worker died resumes there, and
+    the bar shows each run's generation; without it, runs write no checkpoint. The
+    results come back as the tasks' return values, so they need no shared folder.
+    """
+    from thesis_lib.dask_evaluation import (
+        RUN_TIMEOUT_S,
+        dashboard_link,
+        scatter_once,
+        task_key,
+        wait_for,
+    )
+
+    shared = [scatter_once(client, arg) for arg in worker_args]
+    futures = [
+        client.submit(
+            worker,
+            *shared,
+            run.hyperparameters,
+            None if folder is None else str(folder / run.checkpoint_name),
+            run.description,
+            pure=False,
+            key=task_key(f"run-{run.label}"),
+        )
+        for run in runs
+    ]
+    link = dashboard_link(client)
+    with tqdm(disable=not progress) as bar:
+        show = _progress_bar(
+            bar, folder, runs, bar_description, f"dashboard {link}" if link else ""
+        )
+        try:
+            results = wait_for(
+                futures, client, timeout_s=RUN_TIMEOUT_S, what=bar_description, on_poll=show
             )
-            bar.refresh()
+        except BaseException:
+            client.cancel(futures)  # stop the other runs; their checkpoints let a re-run resume
+            raise
+        show()
+    return {run.key: result for run, result in zip(runs, results)}
