@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   ?= .venv
 BUDGET ?= quick
 SEED   ?= 0
+# Dask cluster for notebooks 01-03: empty (none), local, or tcp://HOST:8786 (README)
+SCHEDULER ?=
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 
@@ -21,8 +23,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 reproduce: $(STAMP)
-	@echo "== executing notebooks at budget=$(BUDGET), seed=$(SEED)"
-	$(PY) -m thesis_lib reproduce --budget $(BUDGET) --seed $(SEED)
+	@echo "== executing notebooks at budget=$(BUDGET), seed=$(SEED)$(if $(SCHEDULER), on Dask $(SCHEDULER),)"
+	$(PY) -m thesis_lib reproduce --budget $(BUDGET) --seed $(SEED)$(if $(SCHEDULER), --scheduler $(SCHEDULER),)
 
 # pytest exits 5 when it collects nothing; an empty suite proves nothing, so
 # that is reported by name and fails, and every other non-zero code fails as is.

@@ -178,3 +178,14 @@ def test_the_sweeps_of_notebooks_01_and_02_on_the_cluster_have_the_local_results
         for key in mine:
             assert list(theirs[key].logbook) == list(mine[key].logbook)
             assert np.array_equal(theirs[key].population, mine[key].population)
+
+
+def test_make_reproduce_passes_the_scheduler_to_notebooks_01_to_03_only():
+    from thesis_lib.notebooks import discover, takes_parameter
+
+    assert {n.name[:2]: takes_parameter(n, "scheduler") for n in discover()} == {
+        "00": False,
+        "01": True,
+        "02": True,
+        "03": True,
+    }

@@ -1,4 +1,4 @@
-"""Command line: ``python -m thesis_lib reproduce --budget quick|thesis``."""
+"""Command line: ``python -m thesis_lib reproduce --budget quick|thesis [--scheduler ADDRESS]``."""
 
 from __future__ import annotations
 
@@ -23,6 +23,12 @@ def main(argv: list[str] | None = None) -> int:
         help="run only notebooks whose name starts with one of these prefixes",
     )
     rep.add_argument(
+        "--scheduler",
+        default=None,
+        help="Dask cluster for notebooks 01-03: 'local' (a LocalCluster, one worker per core) "
+        "or a scheduler address such as tcp://host:8786 (default: no Dask)",
+    )
+    rep.add_argument(
         "--log-output",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -35,7 +41,15 @@ def main(argv: list[str] | None = None) -> int:
         notebooks = [n for n in notebooks if any(n.name.startswith(p) for p in args.only)]
     log_output = args.budget == "thesis" if args.log_output is None else args.log_output
     try:
-        run_notebooks(args.budget, args.seed, args.results, notebooks, args.timeout, log_output)
+        run_notebooks(
+            args.budget,
+            args.seed,
+            args.results,
+            notebooks,
+            args.timeout,
+            log_output,
+            scheduler=args.scheduler,
+        )
     except NotebookFailed as exc:
         print(f"\nFAILED: {exc}", file=sys.stderr)
         return 1

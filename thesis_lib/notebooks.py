@@ -3,7 +3,8 @@
 Both ``make reproduce`` and the test suite use :func:`run_notebooks`. Each
 notebook runs in its own papermill process (explicit ``python3`` kernel, cwd
 ``notebooks/``, absolute output path) under a per-notebook wall-clock timeout,
-with the parameters ``budget``, ``seed`` and ``results_dir``. The executed copy
+with the parameters ``budget``, ``seed`` and ``results_dir`` (and ``scheduler``, the
+Dask cluster, for the notebooks that have it when one is given). The executed copy
 goes to ``<results_root>/<budget>/``. A failing notebook stops the run with the
 failing cell's error; its partial output notebook is kept for inspection.
 """
@@ -55,6 +56,17 @@ def discover(notebooks_dir: Path = NOTEBOOKS_DIR) -> list[Path]:
     return sorted(found, key=lambda p: (int(_NUMBERED.match(p.name).group(1)), p.name))
 
 
+def takes_parameter(notebook: Path, name: str) -> bool:
+    """Whether the notebook's ``parameters`` cell assigns ``name``."""
+    cells = json.loads(Path(notebook).read_text()).get("cells", [])
+    pattern = re.compile(rf"^{re.escape(name)}\s*=", re.MULTILINE)
+    return any(
+        "parameters" in cell.get("metadata", {}).get("tags", [])
+        and pattern.search("".join(cell.get("source", "")))
+        for cell in cells
+    )
+
+
 def _failing_cell(output: Path) -> str:
     """The error of the first failing cell in an executed notebook, as text."""
     try:
@@ -91,8 +103,13 @@ def run_notebook(
     results_dir: Path,
     timeout_s: float,
     log_output: bool = False,
+    scheduler: str | None = None,
 ) -> NotebookRun:
-    """Execute one notebook; raises :class:`NotebookFailed` on error or timeout."""
+    """Execute one notebook; raises :class:`NotebookFailed` on error or timeout.
+
+    ``scheduler`` (``"local"`` or ``"tcp://host:8786"``) is passed to a notebook whose
+    parameters cell has a ``scheduler`` knob (notebooks 01-03); the others run as they are.
+    """
     results_dir = Path(results_dir).resolve()
     results_dir.mkdir(parents=True, exist_ok=True)
     output = results_dir / notebook.name
@@ -120,6 +137,8 @@ def run_notebook(
         str(results_dir),
         "--no-progress-bar",
     ]
+    if scheduler is not None and takes_parameter(notebook, "scheduler"):
+        command += ["-p", "scheduler", scheduler]
     if log_output:
         command.append("--log-output")
     env = dict(
@@ -162,6 +181,7 @@ def run_notebooks(
     timeout_s: float | None = None,
     log_output: bool = False,
     write_summary: bool = True,
+    scheduler: str | None = None,
 ) -> list[NotebookRun]:
     """Execute every notebook (or the given ones) in order, printing a line each.
 
@@ -183,7 +203,9 @@ def run_notebooks(
             print(
                 f"[{index}/{total}] {notebook.name} (budget={budget}, seed={seed}) ...", flush=True
             )
-            run = run_notebook(notebook, budget, seed, results_dir, timeout_s, log_output)
+            run = run_notebook(
+                notebook, budget, seed, results_dir, timeout_s, log_output, scheduler
+            )
             runs.append(run)
             print(f"[{index}/{total}] {notebook.name} done in {run.seconds:.1f} s", flush=True)
             _write_metadata(results_dir, budget, seed, runs)
