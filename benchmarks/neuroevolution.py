@@ -22,8 +22,18 @@ one-controller-per-TORCS shape, without the network hops) and (b) as ONE
 a couple of minutes); the output also scales both times to the thesis's 500
 steps (linear: every control step costs the same) and checks the fitness agrees.
 
+Section "dask" (``--scheduler local`` or ``--scheduler tcp://host:8786``): one
+thesis-scale generation of Algorithm 2 (96 controllers x 2 tracks, ``--steps``
+control steps) (a) on the in-process batched evaluator with 2 torch threads and
+(b) on a :class:`~thesis_lib.dask_evaluation.DaskEvaluator` over a LocalCluster of
+2 single-thread workers (or the given cluster), interleaved in the same run, best
+of ``--repeats // 3``; the ratio (b)/(a) is the cluster's overhead (goal <= 1.15x).
+Then one more generation on the cluster with a worker killed as soon as its chunk
+runs: the extra wall time over (b) is the time to recover from a lost worker. The
+fitness of every cluster generation is checked to equal the in-process one.
+
 Run: ``PYTHONPATH=. python benchmarks/neuroevolution.py [--repeats 5] [--threads N]
-[--only cnn|rnn] [--steps 50] [--cnn results/quick/best_cnn.pt]``.
+[--only cnn|rnn] [--steps 50] [--cnn results/quick/best_cnn.pt] [--scheduler local]``.
 """
 
 from __future__ import annotations
@@ -185,9 +195,69 @@ def bench_rnn(
     return {"loop_s": t_loop, "batched_s": t_batched, "speedup": t_loop / t_batched}
 
 
+def bench_dask(
+    scheduler: str, repeats: int, steps: int = 50, cnn_path: str | None = None
+) -> dict[str, float]:
+    import os
+    import signal
+
+    from thesis_lib.compressor import load_compressor
+    from thesis_lib.controller import N_PARAMETERS as RNN_PARAMETERS
+    from thesis_lib.controller import BatchedPolicyEvaluator, PolicyEvaluationConfig
+    from thesis_lib.dask_evaluation import DaskEvaluator, busy_worker, connect
+
+    if cnn_path:
+        cnn, source = load_compressor(cnn_path), cnn_path
+    else:
+        torch.manual_seed(0)
+        cnn, source = CNNCompressor(), "a random CNN (pass --cnn for an evolved one)"
+    population = np.random.default_rng(0).uniform(-1.5, 1.5, (96, RNN_PARAMETERS))
+    config = PolicyEvaluationConfig(episode_steps=steps)
+    in_process = BatchedPolicyEvaluator(cnn, config.replace(threads=2))
+    rounds = max(1, repeats // 3)
+    with connect(scheduler, n_workers=2) as client:
+        workers = client.nthreads()
+        with DaskEvaluator.for_controllers(client, cnn, config) as on_cluster:
+            on_cluster(population[:4])  # warm-up on the workers (track textures, torch)
+            in_process(population[:4])
+            t_local = t_dask = float("inf")
+            for _ in range(rounds):  # interleaved, so both see the same machine load
+                t, expected = _best_time(lambda: in_process(population), 1)
+                t_local = min(t_local, t)
+                t, fitness = _best_time(lambda: on_cluster(population), 1)
+                t_dask = min(t_dask, t)
+                assert np.array_equal(fitness, expected), "cluster fitness differs"
+            start = time.perf_counter()
+            futures = on_cluster.submit(population)
+            victim = busy_worker(client, futures)
+            os.kill(client.run(os.getpid, workers=[victim])[victim], signal.SIGKILL)
+            fitness = on_cluster.gather(futures)
+            t_killed = time.perf_counter() - start
+            assert np.array_equal(fitness, expected), "fitness differs after the kill"
+            back = len(client.nthreads())  # the nanny restarts the killed worker meanwhile
+    print(
+        f"[dask] one generation: 96 controllers x 2 tracks, {steps} control steps, CNN: {source}; "
+        f"cluster {scheduler}: {len(workers)} workers x {sorted(set(workers.values()))} thread(s); "
+        f"best of {rounds}"
+    )
+    print(f"[dask]   in-process batched, 2 torch threads    : {t_local:8.2f} s")
+    print(f"[dask]   DaskEvaluator, one chunk per worker    : {t_dask:8.2f} s")
+    print(
+        f"[dask]   overhead (cluster / in-process)        : {t_dask / t_local:8.2f}x (goal <= 1.15x)"
+    )
+    print(
+        f"[dask]   generation with a worker killed        : {t_killed:8.2f} s "
+        f"(recovery {t_killed - t_dask:+.2f} s over an undisturbed generation)"
+    )
+    print(f"[dask]   workers at the end of that generation  : {back} of {len(workers)}")
+    print("[dask]   fitness identical to in-process        : yes (every generation checked)")
+    return {"local_s": t_local, "dask_s": t_dask, "killed_s": t_killed}
+
+
 SECTIONS: dict[str, Callable[[argparse.Namespace], dict[str, float]]] = {
     "cnn": lambda args: bench_cnn(args.repeats),
     "rnn": lambda args: bench_rnn(args.repeats, args.steps, args.cnn),
+    "dask": lambda args: bench_dask(args.scheduler, args.repeats, args.steps, args.cnn),
 }
 
 
@@ -200,11 +270,19 @@ def main() -> None:
         "--steps", type=int, default=50, help="control steps per race in the rnn section"
     )
     parser.add_argument("--cnn", default=None, help="evolved compressor (.pt/.npy) for rnn")
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        help="run the dask section (only it, unless --only says otherwise): 'local' or an address",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    only = args.only or ("dask" if args.scheduler else None)
+    if only == "dask" and not args.scheduler:
+        parser.error("the dask section needs --scheduler local (or a scheduler address)")
     for name, section in SECTIONS.items():
-        if args.only in (None, name):
+        if only in (None, name) and (name != "dask" or args.scheduler):
             section(args)
 
 

@@ -17,7 +17,7 @@ from thesis_lib.compressor import N_PARAMETERS as CNN_PARAMETERS
 from thesis_lib.compressor import CompressorObjective
 from thesis_lib.controller import N_PARAMETERS as RNN_PARAMETERS
 from thesis_lib.controller import BatchedPolicyEvaluator, PolicyEvaluationConfig
-from thesis_lib.dask_evaluation import DaskEvaluator, NoWorkersError, connect
+from thesis_lib.dask_evaluation import DaskEvaluator, NoWorkersError, busy_worker, connect
 from thesis_lib.data.images import training_images
 from thesis_lib.networks import CNNCompressor
 from thesis_lib.neuroevolution import (
@@ -79,24 +79,13 @@ def test_an_rnn_generation_of_short_races_has_the_in_process_fitness(client):
     assert np.array_equal(there.population, here.population)
 
 
-def _worker_busy_with(client, futures, timeout_s: float = 60.0) -> str:
-    keys = {f.key for f in futures}
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for address, running in client.processing().items():
-            if keys & set(running):
-                return address
-        time.sleep(0.05)
-    raise AssertionError(f"no worker started the generation's tasks within {timeout_s} s")
-
-
 def test_killing_a_worker_during_a_generation_gives_the_same_fitness(client):
     config = PolicyEvaluationConfig(episode_steps=60)
     population = rnn_population(8, seed=2)
     expected = BatchedPolicyEvaluator(cnn(), config)(population)
     with DaskEvaluator.for_controllers(client, cnn(), config, chunks_per_worker=2) as evaluator:
         futures = evaluator.submit(population)
-        victim = _worker_busy_with(client, futures)
+        victim = busy_worker(client, futures)
         pid = client.run(os.getpid, workers=[victim])[victim]
         os.kill(pid, signal.SIGKILL)
         fitness = evaluator.gather(futures)

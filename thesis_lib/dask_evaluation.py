@@ -254,6 +254,19 @@ def _no_workers(client: Client, grace_s: float, what: str) -> NoWorkersError:
     )
 
 
+def busy_worker(client: Client, futures: Sequence[Future], timeout_s: float = 120.0) -> str:
+    """The address of a worker running one of ``futures`` (to kill it in a test or a
+    benchmark of fault handling); ``TimeoutError`` if none starts within ``timeout_s``."""
+    keys = {f.key for f in futures}
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for address, running in client.processing().items():
+            if keys & set(running):
+                return address
+        time.sleep(0.05)
+    raise TimeoutError(f"no worker started any of {len(keys)} tasks within {timeout_s:g} s")
+
+
 def scatter_once(client: Client, value: Any) -> Future:
     """``value`` copied to every worker now; tasks given the returned future read it
     there instead of receiving it with every task."""
@@ -379,6 +392,7 @@ __all__ = [
     "LostDataError",
     "NoWorkersError",
     "await_workers",
+    "busy_worker",
     "connect",
     "dashboard_link",
     "scatter_once",
