@@ -53,7 +53,9 @@ import torch.nn.functional as F
 from thesis_lib.compressor_forward import (
     DEFAULT_CHUNK_ELEMENTS,
     N_PARAMETERS,
-    population_features,
+)
+from thesis_lib.compressor_forward import (  # the stacked forward of the whole population
+    population_features as batched_features,
 )
 from thesis_lib.flat_params import vector_to_model
 from thesis_lib.networks import CNNCompressor
@@ -79,23 +81,6 @@ def images_to_tensor(images: np.ndarray | torch.Tensor) -> torch.Tensor:
             f"expected images of shape (N, H, W) or (N, 1, H, W), got {tuple(array.shape)}"
         )
     return array.float() / 255.0
-
-
-def batched_features(
-    population: np.ndarray | torch.Tensor,
-    images: torch.Tensor,
-    chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
-    final_relu: bool = True,
-) -> torch.Tensor:
-    """Raw CNN features of every individual on every image: ``(N, n_images, 3)``.
-
-    The whole population runs through one stacked network
-    (:func:`thesis_lib.compressor_forward.population_features`, which holds the
-    fast forward and how it is computed); ``chunk_elements`` bounds the floats
-    held at once and ``final_relu=False`` drops ReLU 4 of Table 7.1 (an
-    experiment, not the thesis's network: see :class:`CompressorObjective`).
-    """
-    return population_features(population, images, chunk_elements, final_relu)
 
 
 def normalise_features(features: torch.Tensor) -> torch.Tensor:

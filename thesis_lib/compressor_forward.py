@@ -107,9 +107,6 @@ BLOCKS = conv_blocks(CNNCompressor())
 N_PARAMETERS = parameter_count(CNNCompressor())
 """Length of one flat CNN parameter vector (993, Table 7.1)."""
 
-N_FEATURES = BLOCKS[-1].c_out
-"""Features per image (3)."""
-
 DEFAULT_CHUNK_ELEMENTS = 4_000_000
 """Upper bound on the floats of one block's un-pooled window products held at once (~16 MB)."""
 
@@ -242,7 +239,7 @@ def _first_block_shared_filters(
     return out.reshape(n, c_out, *out.shape[2:])
 
 
-def check_images(images: torch.Tensor) -> torch.Tensor:
+def _check_images(images: torch.Tensor) -> torch.Tensor:
     x = torch.as_tensor(images, dtype=torch.float32)
     if x.dim() != 4 or x.shape[1] != 1:
         raise ValueError(f"images must be (n_images, 1, H, W) floats, got {tuple(x.shape)}")
@@ -266,7 +263,7 @@ def population_features(
     result). ``final_relu=False`` drops ReLU 4 of Table 7.1 (an experiment).
     """
     pop = check_cnn_population(population)
-    x = check_images(images)
+    x = _check_images(images)
     distinct, owner = torch.unique(pop, dim=0, return_inverse=True)
     if distinct.shape[0] == pop.shape[0]:  # all different: keep their order, no copying back
         distinct, owner = pop, None
@@ -307,7 +304,7 @@ def network_features(cnn: CNNCompressor | WindowLayers, images: torch.Tensor) ->
     (faster when called every control step).
     """
     layers = network_layers(cnn) if isinstance(cnn, nn.Module) else cnn
-    x = check_images(images)
+    x = _check_images(images)
     n = x.shape[0]
     pad = (-n) % POLICY_CHUNK
     if pad:
