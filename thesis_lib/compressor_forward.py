@@ -110,8 +110,15 @@ N_PARAMETERS = parameter_count(CNNCompressor())
 DEFAULT_CHUNK_ELEMENTS = 4_000_000
 """Upper bound on the floats of one block's un-pooled window products held at once (~16 MB)."""
 
-POLICY_CHUNK = 16
-"""Frames per matrix product in :func:`network_features`: every call has this one shape."""
+POLICY_CHUNK = 32
+"""Frames per matrix product in :func:`network_features`: every call has this one shape.
+
+Measured with one thread on 192 frames: 16 frames
+per chunk cost 49 ms, 32 cost 38 ms, 64 cost 37 ms; a lone frame (the
+single-env policy) pays for a whole padded chunk, 4 / 7 / 13 ms. 32 is the
+knee. Changing it changes the float rounding of every policy feature, so every
+evolved controller: results after such a change are new.
+"""
 
 
 def check_cnn_population(population: np.ndarray | torch.Tensor) -> torch.Tensor:
