@@ -57,3 +57,74 @@ def test_artefacts_need_a_known_key_a_status_and_a_verdict(tmp_path):
         save_table("Table 8.4", frame, tmp_path, status="fine", verdict="x")
     with pytest.raises(ValueError, match="verdict"):
         save_table("Table 8.4", frame, tmp_path, status="differs", verdict=" ")
+
+
+def _run(folder, budget="thesis", seed=0):
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "run_metadata.json").write_text(
+        json.dumps({"budget": budget, "seed": seed, "commit": "abc", "notebooks": {}})
+    )
+    return folder
+
+
+def _figure_7_2(folder, best, sd=0.02, mutpb=0.05):
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, best])
+    values = {"best_fitness": best, "best_mutpb": mutpb, "seed_mean_best": 0.93, "seed_sd": sd}
+    save_figure("Figure 7.2", fig, folder, status="differs", verdict="v", values=values)
+    plt.close(fig)
+
+
+def _table_4_1(folder, value):
+    save_table("Table 4.1", pd.DataFrame({"a": [value]}), folder, status="regenerated", verdict="v")
+
+
+def _matches(run, ref):
+    _, _, items = write_report(run, reference_dir=ref)
+    return {i.item.key: i.match for i in items}
+
+
+def test_a_rerun_is_compared_with_the_reference_by_numbers_tolerance_or_file(tmp_path):
+    ref, run = _run(tmp_path / "ref"), _run(tmp_path / "run")
+    _figure_7_2(ref, 0.958)
+    _table_4_1(ref, 1)
+    _figure_7_2(run, 0.958)
+    _table_4_1(run, 1)
+    got = _matches(run, ref)
+    assert got["Figure 7.2"].label == "bit-identical"
+    assert got["Table 4.1"].label == "bit-identical" and got["Table 4.1"].detail == "CSV"
+    assert got["Table 8.4"].label == "not compared"  # in neither
+
+    _figure_7_2(run, 0.958 + 0.039)  # within 2 x sd = 0.04 of the reference
+    _table_4_1(run, 2)
+    got = _matches(run, ref)
+    assert got["Figure 7.2"].label == "within tolerance", got["Figure 7.2"]
+    assert "±0.04" in got["Figure 7.2"].detail
+    assert got["Table 4.1"].label == "differs"
+
+    _figure_7_2(run, 0.958 + 0.041)
+    assert _matches(run, ref)["Figure 7.2"].label == "differs"
+    _figure_7_2(run, 0.958, mutpb=0.20)  # a number outside the tolerance's keys must be equal
+    assert _matches(run, ref)["Figure 7.2"].label == "differs"
+
+
+def test_a_quick_run_shows_the_three_values_but_is_not_compared(tmp_path):
+    ref, run = _run(tmp_path / "ref"), _run(tmp_path / "run", budget="quick")
+    _figure_7_2(ref, 0.958)
+    _figure_7_2(run, 0.61)
+    md_path, html_path, items = write_report(run, reference_dir=ref)
+    match = {i.item.key: i.match for i in items}["Figure 7.2"]
+    assert match.label == "not compared" and "budget is quick" in match.detail
+    row = next(
+        line for line in md_path.read_text().splitlines() if line.startswith("| Figure 7.2 | best")
+    )
+    thesis, reference, this = row.split(" | ")[1:4]
+    assert "best_fitness 1.3" in thesis
+    assert "best_fitness 0.958" in reference and "best_fitness 0.61" in this
+    assert "this run vs the reference" in html_path.read_text()
+    # The reference's own report says so instead of comparing with itself.
+    _, _, own = write_report(ref, reference_dir=ref)
+    assert {i.match.label for i in own} == {"this is the reference"}
+    # No reference folder: every item says so.
+    _, _, alone = write_report(run, reference_dir=tmp_path / "nowhere")
+    assert all(i.match is None for i in alone)

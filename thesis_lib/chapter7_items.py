@@ -44,6 +44,7 @@ def save_compressor_architecture(results: Path) -> tuple[pd.DataFrame, Any]:
         if same
         else f"The traced network has {total} parameters, not the thesis's "
         f"{THESIS_CNN_PARAMETERS}.",
+        values={"total_parameters": total},
     )
     fig = architecture_diagram()
     artefacts.save_figure(
@@ -102,6 +103,7 @@ def save_figure_7_2(
     runs = sweeps[seed]
     best_mutpb = max(runs, key=lambda p: runs[p].best_fitness)
     best = runs[best_mutpb]
+    values: dict[str, Any] = {"best_fitness": best.best_fitness, "best_mutpb": best_mutpb}
     if scaled_down is None:
         tail = max(1, len(frames[best_mutpb][0]) // 5)
         late_mean = {
@@ -110,6 +112,13 @@ def save_figure_7_2(
         trend = np.corrcoef(list(late_mean), list(late_mean.values()))[0, 1]
         row = seed_spread(summary).set_index("mutation probability").loc[thesis_mutpb]
         status = "reproduced" if best.best_fitness >= 1.25 else "differs"
+        values.update(
+            {
+                "seeds": len(seeds),
+                "seed_mean_best": float(row["mean best"]),
+                "seed_sd": float(row["sd"]),
+            }
+        )
         verdict = (
             f"Best fitness {best.best_fitness:.3f} (mutation probability {best_mutpb:.2f}, seed "
             f"{seed}) vs the thesis's {thesis_best:.2f} ({thesis_mutpb:.2f}); over {len(seeds)} "
@@ -131,7 +140,7 @@ def save_figure_7_2(
             "under the published objective)."
         )
     verdict += f" {note}" if note else ""
-    artefacts.save_figure("Figure 7.2", fig, results, status=status, verdict=verdict)
+    artefacts.save_figure("Figure 7.2", fig, results, status=status, verdict=verdict, values=values)
     return fig
 
 
@@ -170,7 +179,12 @@ def save_figure_7_3(
         + ("." if scaled_down is None else f" ({scaled_down}).")
     )
     status = "reproduced" if separated and scaled_down is None else "differs"
-    artefacts.save_figure("Figure 7.3", fig, results, status=status, verdict=verdict)
+    values = {
+        "generations_shown": shown,
+        "fitness": [fitness_at[g] for g in shown],
+        "mean_feature_distance": [spread[g] for g in shown],
+    }
+    artefacts.save_figure("Figure 7.3", fig, results, status=status, verdict=verdict, values=values)
     return fig, verdict
 
 
@@ -216,5 +230,11 @@ def save_figure_7_4(
             f"{scaled_down}, not a reproduction: best {best:.1f} ({best_key[0]:.2f}/"
             f"{best_key[1]}), {ratio:.0%} of the built-in driver under the same short episode."
         )
-    artefacts.save_figure("Figure 7.4", fig, results, status=status, verdict=verdict)
+    values = {
+        "best": best,
+        "best_configuration": f"{best_key[0]:.2f}/{best_key[1]}",
+        "driver": driver_fitness,
+        **{f"best {a:.2f}/{t}": r.best_fitness for (a, t), r in sorted(runs.items())},
+    }
+    artefacts.save_figure("Figure 7.4", fig, results, status=status, verdict=verdict, values=values)
     return fig, verdict

@@ -65,6 +65,7 @@ def save_networks(results: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
             status="reproduced" if same else "differs",
             verdict=f"The kit's {what} has {kit} parameters"
             + (f", as {key}." if same else f"; {key} has {thesis}."),
+            values={field: kit},
         )
     return t81, t82
 
@@ -105,8 +106,27 @@ def save_figure_8_1(history: FitHistory, results: Path, scaled_down: str | None)
             "number for this figure, compare the shapes."
         )
     status = "differs" if scaled_down is not None else "regenerated"
-    artefacts.save_figure("Figure 8.1", fig, results, status=status, verdict=verdict)
+    artefacts.save_figure(
+        "Figure 8.1", fig, results, status=status, verdict=verdict, values=_fit_values(h)
+    )
     return fig
+
+
+def _fit_values(history: FitHistory, prefix: str = "") -> dict[str, Any]:
+    """A fit's key numbers for the report: its best validation loss and where, and the
+    first and last training and validation losses."""
+    h = history
+    return {
+        f"{prefix}best_validation_loss": h.best_validation_loss,
+        f"{prefix}best_iteration": h.best_iteration,
+        f"{prefix}iterations": h.iterations_done,
+        f"{prefix}train_loss_first_last": [h.train_loss[0], h.train_loss[-1]]
+        if h.train_loss
+        else [],
+        f"{prefix}validation_loss_first_last": (
+            [h.validation_loss[0], h.validation_loss[-1]] if h.validation_loss else []
+        ),
+    }
 
 
 def save_sweep(
@@ -146,7 +166,13 @@ def save_sweep(
         if scaled_down is not None
         else "The loss scale follows the simulated robot's rewards, so the values differ."
     )
-    artefacts.save_table("Table 8.3", table, results, status="differs", verdict=verdict83)
+    best_losses = {
+        f"{'full' if full else 'mini'} {lr:g}": sweep[(lr, full)].best_validation_loss
+        for lr, full in sorted(sweep)
+    }
+    artefacts.save_table(
+        "Table 8.3", table, results, status="differs", verdict=verdict83, values=best_losses
+    )
     fig = plots.figure_8_2(sweep)
     if scaled_down is not None:
         verdict82 = (
@@ -160,7 +186,14 @@ def save_sweep(
             "compare the noise of full vs mini batch with the thesis's panels."
         )
     status = "differs" if scaled_down is not None else "regenerated"
-    artefacts.save_figure("Figure 8.2", fig, results, status=status, verdict=verdict82)
+    artefacts.save_figure(
+        "Figure 8.2",
+        fig,
+        results,
+        status=status,
+        verdict=verdict82,
+        values={"iterations": any_fit.iterations_done, **best_losses},
+    )
     return table, fig
 
 
@@ -216,7 +249,11 @@ def save_batch_modes(
             )
         fig = makers[key](full, mini)
         status = "reproduced" if scaled_down is None and winner == "mini" else "differs"
-        artefacts.save_figure(key, fig, results, status=status, verdict=verdict)
+        values = {
+            "full_best": [full.best_validation_loss, full.best_iteration],
+            "mini_best": [mini.best_validation_loss, mini.best_iteration],
+        }
+        artefacts.save_figure(key, fig, results, status=status, verdict=verdict, values=values)
         figures.append(fig)
     return pd.DataFrame(rows), figures
 
@@ -257,9 +294,12 @@ def save_rewards(
         f"{_prefix(scaled_down, 'scaled fits')}average reward per step {shown} against the "
         f"thesis's {thesis}; {baseline}; the last episode {ending}"
     )
-    artefacts.save_table("Table 8.4", table, results, status=status, verdict=verdict)
+    values = {"average_reward": [float(a) for a in kit]}
+    if random_averages is not None:
+        values["random_policy_average_reward"] = [float(r) for r in random_averages]
+    artefacts.save_table("Table 8.4", table, results, status=status, verdict=verdict, values=values)
     fig = plots.figure_8_5(kit)
-    artefacts.save_figure("Figure 8.5", fig, results, status=status, verdict=verdict)
+    artefacts.save_figure("Figure 8.5", fig, results, status=status, verdict=verdict, values=values)
     return table, fig
 
 
@@ -284,7 +324,17 @@ def save_q_predictions(
         f"the thesis's chose '{thesis_favourite}', {max(thesis_last)} of {sum(thesis_last)}); "
         "the predicted Q values live on the simulated robot's reward scale."
     )
-    artefacts.save_table("Table 8.5", table, results, status="differs", verdict=verdict85)
+    artefacts.save_table(
+        "Table 8.5",
+        table,
+        results,
+        status="differs",
+        verdict=verdict85,
+        values={
+            "last_episode_favourite": str(favourite),
+            "last_episode_favourite_count": int(last["action_count"].max()),
+        },
+    )
     thesis_min = min(min(v) for v in thesis["min_q"].values())
     thesis_max = max(max(v) for v in thesis["max_q"].values())
     greedy = sorted(set(summary.dropna(subset=["mean"])["action"]))
@@ -295,7 +345,17 @@ def save_q_predictions(
         "robot's rewards."
     )
     fig = plots.figure_8_6(summary)
-    artefacts.save_figure("Figure 8.6", fig, results, status="differs", verdict=verdict86)
+    artefacts.save_figure(
+        "Figure 8.6",
+        fig,
+        results,
+        status="differs",
+        verdict=verdict86,
+        values={
+            "greedy_actions": greedy,
+            "q_range": [float(summary["min"].min()), float(summary["max"].max())],
+        },
+    )
     return table, fig
 
 
@@ -320,5 +380,6 @@ def save_figure_8_7(
     )
     status = "reproduced" if scaled_down is None and overfits and not twin_overfits else "differs"
     fig = plots.figure_8_7(no_dropout, with_dropout)
-    artefacts.save_figure("Figure 8.7", fig, results, status=status, verdict=verdict)
+    values = {**_fit_values(no_dropout, "no_dropout_"), **_fit_values(with_dropout, "dropout_")}
+    artefacts.save_figure("Figure 8.7", fig, results, status=status, verdict=verdict, values=values)
     return fig

@@ -239,12 +239,21 @@ def _write_metadata(results_dir: Path, budget: str, seed: int, runs: list[Notebo
             previous = json.loads(meta_path.read_text()).get("notebooks", {})
         except ValueError:
             previous = {}
+    commit = kit_commit()
     previous.update(
-        {r.notebook: {"seconds": round(r.seconds, 1), "output": r.output} for r in runs}
+        {
+            r.notebook: {
+                "seconds": round(r.seconds, 1),
+                "output": _relative(r.output, results_dir),
+                "commit": commit,
+            }
+            for r in runs
+        }
     )
     meta = {
         "budget": budget,
         "seed": seed,
+        "commit": commit,
         "python": platform.python_version(),
         "platform": platform.platform(),
         "cpu_count": os.cpu_count(),
@@ -252,6 +261,32 @@ def _write_metadata(results_dir: Path, budget: str, seed: int, runs: list[Notebo
         "notebooks": previous,
     }
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+
+
+def _relative(path: str | Path, folder: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(folder))
+    except ValueError:
+        return str(path)
+
+
+def kit_commit() -> str:
+    """The kit's git commit (``<sha>``, ``<sha>-dirty`` with uncommitted changes to
+    tracked files, or ``unknown`` outside a git checkout): the code a run's results
+    came from."""
+    root = NOTEBOOKS_DIR.parent
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30, check=True
+        ).stdout.strip()
+
+    try:
+        sha = git("rev-parse", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return f"{sha}-dirty" if dirty else sha
 
 
 def _cpu_model() -> str:

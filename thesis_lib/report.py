@@ -5,6 +5,10 @@ writes ``REPORT.md`` and a self-contained ``REPORT.html`` (figures embedded as
 base64). Every item of :mod:`thesis_lib.registry` is listed: with its
 artefact, the thesis's numbers beside it and the notebook's verdict when it was
 produced, and as **missing** (in red) when the run did not produce it.
+
+Each item also shows three values side by side: the thesis's, those of the
+kit's committed thesis-scale reference run (``data/reference/thesis``) and this
+run's, and whether this run matches the reference (:mod:`thesis_lib.reference`).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Any
 
 import pandas as pd
 
+from thesis_lib import reference
 from thesis_lib.registry import REGISTRY, Item
 from thesis_lib.tables import to_markdown
 
@@ -57,25 +62,60 @@ class ItemResult:
     status: str
     verdict: str
     files: list[Path]
+    values: dict[str, Any] | None = None
+    reference_values: dict[str, Any] | None = None
+    match: reference.Match | None = None
 
     @property
     def produced(self) -> bool:
         return self.status != "missing"
 
 
-def collect(results_dir: Path) -> list[ItemResult]:
-    """The state of every registry item in ``results_dir``."""
+def collect(results_dir: Path, reference_dir: Path | None = None) -> list[ItemResult]:
+    """The state of every registry item in ``results_dir``, compared with the reference
+    run in ``reference_dir`` when given."""
     results = []
+    run_meta = reference.read_metadata(results_dir)
+    ref_meta = reference.read_metadata(reference_dir) if reference_dir is not None else {}
     for entry in REGISTRY.values():
         files = [results_dir / name for name in entry.files]
         sidecar = results_dir / f"{entry.artefact}.json"
         if all(f.exists() for f in files) and sidecar.exists():
             meta = json.loads(sidecar.read_text())
-            results.append(ItemResult(entry, meta["status"], meta["verdict"], files))
+            result = ItemResult(
+                entry, meta["status"], meta["verdict"], files, meta.get("values") or {}
+            )
         else:
             absent = [f.name for f in files + [sidecar] if not f.exists()]
-            results.append(ItemResult(entry, "missing", f"not found: {', '.join(absent)}", files))
+            result = ItemResult(entry, "missing", f"not found: {', '.join(absent)}", files)
+        if reference_dir is not None:
+            ref = reference.read_sidecar(reference_dir, entry)
+            result.reference_values = (ref or {}).get("values") if ref else None
+            result.match = reference.compare(entry, results_dir, run_meta, reference_dir, ref_meta)
+        results.append(result)
     return results
+
+
+def _short(text: str, limit: int = 140) -> str:
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _columns(r: ItemResult) -> tuple[str, str, str, str]:
+    """The thesis's, the reference's and this run's values, and the match, as short text."""
+    thesis = _short(reference.format_values(r.item.thesis_values)) or "—"
+    if r.match is None:
+        ref, match = "no reference", "not compared (no reference)"
+    elif r.reference_values is None:
+        ref, match = "not in the reference", str(r.match)
+    else:
+        ref = _short(reference.format_values(r.reference_values)) or "(file)"
+        match = str(r.match)
+    this = "—" if r.status == "missing" else _short(reference.format_values(r.values)) or "(file)"
+    return thesis, ref, this, match
+
+
+def _md_cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
 
 
 def notebook_items(results_dir: str | Path, notebook: str) -> pd.DataFrame:
@@ -115,6 +155,8 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
         "",
         f"{produced} of {len(results)} thesis tables and figures were produced by this run.",
         "",
+        _reference_line(meta),
+        "",
         "| item | notebook | status | verdict |",
         "|---|---|---|---|",
     ]
@@ -122,7 +164,17 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
         status = STATUS_LABEL[r.status]
         if r.status == "missing":
             status = f'<span style="color:red">**{status}**</span>'
-        lines.append(f"| {r.item.key} | `{r.item.notebook}` | {status} | {r.verdict} |")
+        lines.append(f"| {r.item.key} | `{r.item.notebook}` | {status} | {_md_cell(r.verdict)} |")
+    lines += [
+        "",
+        "## The thesis, the reference run and this run",
+        "",
+        "| item | thesis | reference run | this run | this run vs the reference |",
+        "|---|---|---|---|---|",
+    ]
+    for r in results:
+        cells = " | ".join(_md_cell(c) for c in _columns(r))
+        lines.append(f"| {r.item.key} | {cells} |")
     lines += ["", "## Run", ""]
     lines += [
         f"- budget: {meta.get('budget')}",
@@ -133,6 +185,8 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
         ),
         "- packages: " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items()),
     ]
+    if meta.get("commit"):
+        lines.append(f"- kit commit: {meta['commit']}")
     for name, run in meta.get("notebooks", {}).items():
         lines.append(f"- `{name}`: {run['seconds']:.1f} s wall time")
     for r in results:
@@ -140,6 +194,8 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
         lines.append(f"*{STATUS_LABEL[r.status]}* — {r.verdict}")
         if r.item.thesis_values:
             lines += ["", f"Thesis values: `{_thesis_values(r.item)}`"]
+        _, ref, this, match = _columns(r)
+        lines += ["", f"Reference run: {ref}. This run: {this}. Match: **{match}**."]
         lines.append("")
         if r.status == "missing":
             lines.append(f'<span style="color:red">**Missing.** Run `{r.item.notebook}`.</span>')
@@ -169,6 +225,7 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
             f"<b>{esc(str(meta.get('seed')))}</b>. {produced} of {len(results)} thesis tables and "
             "figures were produced by this run.</p>"
         ),
+        f"<p>{esc(_reference_line(meta))}</p>",
         "<table><tr><th>item</th><th>notebook</th><th>status</th><th>verdict</th></tr>",
     ]
     for r in results:
@@ -179,6 +236,14 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
             f"<td style='color:{colour};font-weight:bold'>{esc(STATUS_LABEL[r.status])}</td>"
             f"<td>{esc(r.verdict)}</td></tr>"
         )
+    parts.append("</table><h2>The thesis, the reference run and this run</h2>")
+    parts.append(
+        "<table><tr><th>item</th><th>thesis</th><th>reference run</th><th>this run</th>"
+        "<th>this run vs the reference</th></tr>"
+    )
+    for r in results:
+        cells = "".join(f"<td>{esc(c)}</td>" for c in _columns(r))
+        parts.append(f"<tr><td><a href='#{r.item.artefact}'>{esc(r.item.key)}</a></td>{cells}</tr>")
     parts.append("</table><h2>Run</h2><ul>")
     parts.append(
         f"<li>machine: {esc(str(meta.get('cpu_count')))} cores, "
@@ -199,6 +264,10 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
         )
         if r.item.thesis_values:
             parts.append(f"<p>Thesis values: <code>{esc(_thesis_values(r.item))}</code></p>")
+        _, ref, this, match = _columns(r)
+        parts.append(
+            f"<p>Reference run: {esc(ref)}. This run: {esc(this)}. Match: <b>{esc(match)}</b>.</p>"
+        )
         if r.status == "missing":
             parts.append(f"<p class='missing'>Missing. Run {esc(r.item.notebook)}.</p>")
         elif r.item.kind == "table":
@@ -210,12 +279,49 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
     return "\n".join(parts) + "\n"
 
 
-def write_report(results_dir: str | Path) -> tuple[Path, Path, list[ItemResult]]:
-    """Write ``REPORT.md`` and ``REPORT.html`` in ``results_dir``; returns both paths and the items."""
+def _reference_line(meta: dict[str, Any]) -> str:
+    ref = meta.get("reference")
+    if not ref:
+        return "No reference run was found to compare with."
+    if ref.get("self"):
+        return "This is the kit's thesis-scale reference run; other runs' reports compare with it."
+    return (
+        f"Compared with the reference run in `{ref['path']}` (budget {ref.get('budget')}, seed "
+        f"{ref.get('seed')}, made from commit {str(ref.get('commit', '?'))[:12]})."
+    )
+
+
+def write_report(
+    results_dir: str | Path, reference_dir: str | Path | None = reference.REFERENCE_DIR
+) -> tuple[Path, Path, list[ItemResult]]:
+    """Write ``REPORT.md`` and ``REPORT.html`` in ``results_dir``; returns both paths and the items.
+
+    ``reference_dir`` is the reference run to compare with (the committed one by
+    default; None, or a folder without a run, for no comparison).
+    """
     results_dir = Path(results_dir).resolve()
-    results = collect(results_dir)
+    ref_dir = Path(reference_dir).resolve() if reference_dir is not None else None
+    if ref_dir is not None and not (ref_dir / "run_metadata.json").exists():
+        ref_dir = None
+    results = collect(results_dir, ref_dir)
     meta = _metadata(results_dir)
+    if ref_dir is not None:
+        ref_meta = reference.read_metadata(ref_dir)
+        meta["reference"] = {
+            "self": ref_dir == results_dir,
+            "path": _display_path(ref_dir),
+            "budget": ref_meta.get("budget"),
+            "seed": ref_meta.get("seed"),
+            "commit": ref_meta.get("commit"),
+        }
     md_path, html_path = results_dir / "REPORT.md", results_dir / "REPORT.html"
     md_path.write_text(_markdown(results, meta))
     html_path.write_text(_html(results, meta))
     return md_path, html_path, results
+
+
+def _display_path(path: Path) -> str:
+    try:
+        return str(path.relative_to(reference.KIT_ROOT))
+    except ValueError:
+        return str(path)

@@ -1,0 +1,190 @@
+"""The kit's own thesis-scale reference run, and how a run is compared with it.
+
+``data/reference/thesis/`` holds the outputs of one ``budget="thesis"`` run of
+every notebook (``data/README.md`` says what is in it and how it was made).
+Every report (:mod:`thesis_lib.report`) shows, per item, three values side by
+side -- the thesis's, the reference run's and this run's -- and, for a
+thesis-budget run, whether this run matches the reference:
+
+* **bit-identical** -- the item's key numbers (its sidecar's ``values``) are
+  exactly the reference's; an item that records no numbers is compared by its
+  file: a table's CSV byte for byte, a figure's decoded PNG pixels;
+* **within tolerance** -- not identical, but every number named in
+  :data:`TOLERANCES` lies within the stated tolerance of the reference's and
+  every other number is identical;
+* **differs** -- anything else;
+* **not compared** -- the run has another budget or seed than the reference, or
+  one of the two lacks the item.
+
+Tolerances come from a measured spread only. Notebook 01 runs the Figure 7.2
+sweep with 5 seeds and records the seeds' standard deviation of the best
+fitness at the thesis's mutation probability (``seed_sd``); a rerun's best
+fitness counts as the same result when it lies within two of those standard
+deviations of the reference's. No other item has a measured seed-to-seed
+spread (notebook 02 and 03 run one seed at the thesis's scale), so every other
+item must match exactly. Float numbers from another CPU or library version can
+differ in the last bits and then make a chaotic race or fit diverge: such an
+item "differs" and the verdicts of both runs say by how much.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from thesis_lib.registry import Item
+
+KIT_ROOT = Path(__file__).resolve().parent.parent
+REFERENCE_DIR = KIT_ROOT / "data" / "reference" / "thesis"
+"""Where the committed reference run lives."""
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """Numbers ``keys`` of an item match when within ``times`` x the reference's ``spread`` value."""
+
+    keys: tuple[str, ...]
+    spread: str
+    times: float
+    source: str
+
+    def width(self, reference_values: dict[str, Any]) -> float | None:
+        spread = reference_values.get(self.spread)
+        if not isinstance(spread, (int, float)) or not math.isfinite(spread):
+            return None
+        return self.times * float(spread)
+
+
+TOLERANCES: dict[str, Tolerance] = {
+    "Figure 7.2": Tolerance(
+        keys=("best_fitness", "seed_mean_best"),
+        spread="seed_sd",
+        times=2.0,
+        source="2 x the standard deviation of the best fitness over notebook 01's 5 seeds",
+    ),
+}
+"""Per item, the numbers compared within a tolerance; every other number must be identical."""
+
+
+@dataclass(frozen=True)
+class Match:
+    """How one item of a run compares with the reference."""
+
+    label: str
+    """"bit-identical", "within tolerance", "differs", "not compared" or "this is the reference"."""
+    detail: str = ""
+
+    def __str__(self) -> str:
+        return f"{self.label} ({self.detail})" if self.detail else self.label
+
+
+def read_sidecar(results_dir: Path, entry: Item) -> dict[str, Any] | None:
+    path = Path(results_dir) / f"{entry.artefact}.json"
+    if not path.exists():
+        return None
+    return json.loads(path.read_text())
+
+
+def read_metadata(results_dir: Path) -> dict[str, Any]:
+    path = Path(results_dir) / "run_metadata.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def format_values(values: dict[str, Any] | None) -> str:
+    """``values`` as a short line: ``best_fitness 0.9581, best_mutpb 0.05``."""
+    if not values:
+        return ""
+
+    def one(v: Any) -> str:
+        if isinstance(v, list):
+            return "[" + ", ".join(one(x) for x in v) + "]"
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    return "; ".join(f"{name} {one(v)}" for name, v in values.items())
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    if a.suffix == ".png":
+        from PIL import Image
+
+        with Image.open(a) as ia, Image.open(b) as ib:
+            return ia.size == ib.size and np.array_equal(
+                np.asarray(ia.convert("RGBA")), np.asarray(ib.convert("RGBA"))
+            )
+    return a.read_bytes() == b.read_bytes()
+
+
+def _numbers(value: Any) -> list[Any]:
+    return value if isinstance(value, list) else [value]
+
+
+def _within(run: dict[str, Any], ref: dict[str, Any], tolerance: Tolerance) -> tuple[bool, str]:
+    width = tolerance.width(ref)
+    if width is None or set(run) != set(ref):
+        return False, ""
+    worst = 0.0
+    for name, value in ref.items():
+        if name not in tolerance.keys:
+            if run[name] != value:
+                return False, ""
+            continue
+        a, b = _numbers(run[name]), _numbers(value)
+        if len(a) != len(b) or not all(isinstance(x, (int, float)) for x in a + b):
+            return False, ""
+        worst = max([worst] + [abs(x - y) for x, y in zip(a, b)])
+    ok = worst <= width
+    return ok, f"largest difference {worst:.4g}, tolerance ±{width:.4g}: {tolerance.source}"
+
+
+def compare(
+    entry: Item,
+    run_dir: Path,
+    run_meta: dict[str, Any],
+    reference_dir: Path,
+    reference_meta: dict[str, Any],
+) -> Match:
+    """How ``entry`` in ``run_dir`` compares with the reference (see the module docstring)."""
+    run_dir, reference_dir = Path(run_dir).resolve(), Path(reference_dir).resolve()
+    if run_dir == reference_dir:
+        return Match("this is the reference")
+    for field in ("budget", "seed"):
+        if run_meta.get(field) != reference_meta.get(field):
+            return Match(
+                "not compared",
+                f"this run's {field} is {run_meta.get(field)}, the reference's "
+                f"{reference_meta.get(field)}",
+            )
+    run, ref = read_sidecar(run_dir, entry), read_sidecar(reference_dir, entry)
+    if run is None or ref is None:
+        return Match(
+            "not compared", "missing from " + ("this run" if run is None else "the reference")
+        )
+    run_values, ref_values = run.get("values") or {}, ref.get("values") or {}
+    if ref_values or run_values:
+        if run_values == ref_values:
+            return Match("bit-identical")
+        tolerance = TOLERANCES.get(entry.key)
+        if tolerance is not None:
+            ok, detail = _within(run_values, ref_values, tolerance)
+            if ok:
+                return Match("within tolerance", detail)
+            if detail:
+                return Match("differs", detail)
+        changed = sorted(
+            n for n in set(run_values) | set(ref_values) if run_values.get(n) != ref_values.get(n)
+        )
+        return Match("differs", "numbers that differ: " + ", ".join(changed))
+    files = [(run_dir / name, reference_dir / name) for name in entry.files[:1]]
+    if all(a.exists() and b.exists() for a, b in files):
+        what = "pixels" if entry.kind == "figure" else "CSV"
+        if all(_same_file(a, b) for a, b in files):
+            return Match("bit-identical", what)
+        return Match("differs", what)
+    return Match("not compared", "file missing")
