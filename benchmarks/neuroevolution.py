@@ -22,6 +22,13 @@ one-controller-per-TORCS shape, without the network hops) and (b) as ONE
 a couple of minutes); the output also scales both times to the thesis's 500
 steps (linear: every control step costs the same) and checks the fitness agrees.
 
+Section "memo": two short Algorithm 2 runs (96 controllers, 10 generations of
+``--steps``-step races, mutation probability / tournament 0.02/10 and 0.20/2),
+each once scoring every invalidated offspring and once with the fitness memo of
+:mod:`thesis_lib.neuroevolution` (each distinct genome raced once), interleaved:
+the controllers raced, the wall times, the speed-up and whether the two logbooks
+are identical (they must be).
+
 Section "dask" (``--scheduler local`` or ``--scheduler tcp://host:8786``): one
 thesis-scale generation of Algorithm 2 (96 controllers x 2 tracks, ``--steps``
 control steps) (a) on the in-process batched evaluator with 2 torch threads and
@@ -33,7 +40,7 @@ runs: the extra wall time over (b) is the time to recover from a lost worker. Th
 fitness of every cluster generation is checked to equal the in-process one.
 
 Run: ``PYTHONPATH=. python benchmarks/neuroevolution.py [--repeats 5] [--threads N]
-[--only cnn|rnn] [--steps 50] [--cnn results/quick/best_cnn.pt] [--scheduler local]``.
+[--only cnn|rnn|memo] [--steps 50] [--cnn results/quick/best_cnn.pt] [--scheduler local]``.
 """
 
 from __future__ import annotations
@@ -254,9 +261,61 @@ def bench_dask(
     return {"local_s": t_local, "dask_s": t_dask, "killed_s": t_killed}
 
 
+def bench_memo(
+    steps: int = 50, generations: int = 10, cnn_path: str | None = None
+) -> dict[str, float]:
+    """Algorithm 2 runs with and without the fitness memo (thesis_lib.neuroevolution):
+    the rows raced, the wall time and whether the logbooks agree."""
+    from thesis_lib.compressor import load_compressor
+    from thesis_lib.controller import (
+        BatchedPolicyEvaluator,
+        PolicyEvaluationConfig,
+        policy_search_neuroevolution,
+    )
+    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
+
+    if cnn_path:
+        cnn, source = load_compressor(cnn_path), cnn_path
+    else:
+        torch.manual_seed(0)
+        cnn, source = CNNCompressor(), "a random CNN (pass --cnn for an evolved one)"
+    config = PolicyEvaluationConfig(episode_steps=steps)
+    evaluator = BatchedPolicyEvaluator(cnn, config)
+    print(
+        f"[memo] Algorithm 2, population 96, {generations} generations of {steps}-step races "
+        f"on both tracks, CNN: {source}"
+    )
+    out = {}
+    for mutpb, tournament in ((0.02, 10), (0.20, 2)):
+        hp = NeuroevolutionHyperparameters.rnn_thesis(
+            mutpb, tournament, population_size=96, generations=generations
+        )
+        timing = {}
+        for memo in (False, True):
+            rows: list[int] = []
+
+            def counted(population, rows=rows):
+                rows.append(len(population))
+                return evaluator(population)
+
+            counted.deterministic = memo
+            start = time.perf_counter()
+            run = policy_search_neuroevolution(cnn, hp, config, evaluator=counted)
+            timing[memo] = (time.perf_counter() - start, sum(rows), list(run.logbook))
+        (t_all, n_all, log_all), (t_memo, n_memo, log_memo) = timing[False], timing[True]
+        print(
+            f"[memo]   {mutpb:.2f}/{tournament:<2}: every offspring {n_all} controllers raced in "
+            f"{t_all:.1f} s; memo {n_memo} in {t_memo:.1f} s; speed-up {t_all / t_memo:.2f}x; "
+            f"logbooks {'identical' if log_all == log_memo else 'DIFFER'}"
+        )
+        out[f"{mutpb:.2f}/{tournament}"] = t_all / t_memo
+    return out
+
+
 SECTIONS: dict[str, Callable[[argparse.Namespace], dict[str, float]]] = {
     "cnn": lambda args: bench_cnn(args.repeats),
     "rnn": lambda args: bench_rnn(args.repeats, args.steps, args.cnn),
+    "memo": lambda args: bench_memo(args.steps, cnn_path=args.cnn),
     "dask": lambda args: bench_dask(args.scheduler, args.repeats, args.steps, args.cnn),
 }
 

@@ -116,6 +116,34 @@ def test_same_seed_same_logbook_and_resume_is_exact(cnn, tmp_path):
     np.testing.assert_array_equal(resumed.best_individual, full.best_individual)
 
 
+def test_memoised_fitness_gives_the_run_that_scores_every_offspring(cnn):
+    """BatchedPolicyEvaluator is deterministic, so the GA races each distinct genome once;
+    the run is the same as one whose evaluator scores every invalidated offspring."""
+    config = PolicyEvaluationConfig(episode_steps=8)
+    hp = NeuroevolutionHyperparameters.rnn_thesis(0.02, 6, population_size=8, generations=4)
+    raced = []
+    memoised = BatchedPolicyEvaluator(cnn, config)
+    assert memoised.deterministic
+
+    def every_offspring(population):  # a plain callable: not deterministic, no memo
+        raced.append(len(population))
+        return memoised(population)
+
+    full = policy_search_neuroevolution(cnn, hp, config, evaluator=every_offspring)
+    rows_all = sum(raced)
+    raced.clear()
+
+    def counting(population):
+        raced.append(len(population))
+        return memoised(population)
+
+    counting.deterministic = True
+    memo = policy_search_neuroevolution(cnn, hp, config, evaluator=counting)
+    assert list(memo.logbook) == list(full.logbook)
+    np.testing.assert_array_equal(memo.best_individual, full.best_individual)
+    assert sum(raced) < rows_all  # tournaments of 6 in 8: copies are common
+
+
 def test_evaluator_interface_and_errors(cnn):
     evaluator = BatchedPolicyEvaluator(cnn, SHORT)
     population = initial_population(N_PARAMETERS, NeuroevolutionHyperparameters(seed=1))[:4]

@@ -273,6 +273,12 @@ class BatchedPolicyEvaluator:
     ``last`` keeps the most recent :class:`PopulationEvaluation`.
     """
 
+    deterministic = True
+    """A controller's fitness depends on its own genes alone: every car races on its own
+    and the CNN forward is batch-invariant (:mod:`thesis_lib.compressor_forward`), so
+    :func:`~thesis_lib.neuroevolution.neuroevolution` races each distinct genome once
+    (``tests/test_controller.py`` checks a genome's fitness alone and in a population)."""
+
     def __init__(
         self, cnn: CNNCompressor, config: PolicyEvaluationConfig = PolicyEvaluationConfig()
     ) -> None:

@@ -310,6 +310,9 @@ class DaskEvaluator(BatchedEvaluator):
         super().__init__(self._evaluate)
         self.client = client
         self.objective = objective
+        self.deterministic = bool(getattr(objective, "deterministic", False))
+        """As the objective's: lets :func:`~thesis_lib.neuroevolution.neuroevolution` score
+        each distinct genome once."""
         self.chunks_per_worker = int(chunks_per_worker)
         self.timeout_s, self.no_workers_grace_s = timeout_s, no_workers_grace_s
         self._shared = scatter_once(client, objective)

@@ -34,6 +34,17 @@ one, so the numbers are the same) instead of the module's global generator: othe
 threads of the process also draw from that one -- Dask's scheduler and workers pick
 workers and sample sizes with ``random`` -- and would shift the GA's numbers
 (:mod:`thesis_lib.dask_evaluation`).
+
+Memoised fitness: an evaluator whose ``deterministic`` attribute is true promises
+that a row's fitness depends on that row alone -- not on the other rows of the
+call, nor on earlier calls (the batched race of Algorithm 2 is: its CNN forward is
+batch-invariant and every car is simulated on its own). For such an evaluator a
+run scores each distinct genome once and looks repeated ones up: in a converging
+population most invalidated offspring are bit-for-bit copies (crossover of two
+identical parents, or no gene mutated), e.g. 11 of the 49 offspring per
+generation were new in a 96 x 100 run at mutation probability 0.02. The results
+are the same as scoring every offspring; the memo lives only while the run does
+(a resumed run starts a new one and gets the same numbers).
 """
 
 from __future__ import annotations
@@ -237,7 +248,12 @@ class NeuroevolutionHyperparameters:
 
 
 class Evaluator(Protocol):
-    """EVALUATE-FITNESS-PARALLEL: ``(N, D)`` float population -> ``(N,)`` fitness."""
+    """EVALUATE-FITNESS-PARALLEL: ``(N, D)`` float population -> ``(N,)`` fitness.
+
+    An evaluator may set ``deterministic = True`` when a row's fitness depends on
+    that row alone; :func:`neuroevolution` then scores each distinct genome once
+    (see the module docstring).
+    """
 
     def __call__(self, population: np.ndarray) -> np.ndarray: ...
 
@@ -247,6 +263,7 @@ class BatchedEvaluator:
 
     def __init__(self, fn: Callable[[np.ndarray], Sequence[float] | np.ndarray]) -> None:
         self.fn = fn
+        self.deterministic = bool(getattr(fn, "deterministic", False))
 
     def __call__(self, population: np.ndarray) -> np.ndarray:
         return np.asarray(self.fn(population), dtype=np.float64)
@@ -591,14 +608,38 @@ def initial_population(n_genes: int, hp: NeuroevolutionHyperparameters) -> np.nd
     return rng.normal(hp.init_mean, hp.init_std, size=shape)
 
 
-def _evaluate(evaluator: Evaluator, individuals: list[Any], n_genes: int) -> None:
+def _evaluate(
+    evaluator: Evaluator,
+    individuals: list[Any],
+    n_genes: int,
+    memo: dict[bytes, float] | None = None,
+) -> None:
+    """Score ``individuals``; with a ``memo`` (a deterministic evaluator), only the genomes
+    not in it, each distinct one once."""
     if not individuals:
         return
-    fitness = np.asarray(evaluator(_matrix(individuals, n_genes)), dtype=np.float64)
-    if fitness.shape != (len(individuals),):
+    matrix = _matrix(individuals, n_genes)
+    if memo is None:
+        fitness = _scores(evaluator, matrix)
+    else:
+        keys = [row.tobytes() for row in matrix]
+        todo: dict[bytes, int] = {}
+        for row, key in enumerate(keys):
+            if key not in memo and key not in todo:
+                todo[key] = row
+        if todo:
+            memo.update(zip(todo, _scores(evaluator, matrix[list(todo.values())]).tolist()))
+        fitness = np.array([memo[key] for key in keys], dtype=np.float64)
+    for ind, value in zip(individuals, fitness):
+        ind.fitness.values = (float(value),)
+
+
+def _scores(evaluator: Evaluator, matrix: np.ndarray) -> np.ndarray:
+    fitness = np.asarray(evaluator(matrix), dtype=np.float64)
+    if fitness.shape != (len(matrix),):
         raise ValueError(
             f"the evaluator returned fitness of shape {fitness.shape} for a population of "
-            f"{len(individuals)}; it must return one value per row, shape ({len(individuals)},)"
+            f"{len(matrix)}; it must return one value per row, shape ({len(matrix)},)"
         )
     bad = np.flatnonzero(np.isnan(fitness))
     if bad.size:
@@ -606,8 +647,7 @@ def _evaluate(evaluator: Evaluator, individuals: list[Any], n_genes: int) -> Non
             f"the evaluator returned NaN fitness for {bad.size} individual(s), first at row "
             f"{int(bad[0])}; fix the objective so every individual gets a number"
         )
-    for ind, value in zip(individuals, fitness):
-        ind.fitness.values = (float(value),)
+    return fitness
 
 
 def _record(state: _State, nevals: int, n_genes: int) -> None:
@@ -672,6 +712,7 @@ def neuroevolution(
     if n_genes < 2:
         raise ValueError(f"two-point crossover needs at least 2 genes; θ has {n_genes}")
     evaluator = as_evaluator(objective)
+    memo: dict[bytes, float] | None = {} if getattr(evaluator, "deterministic", False) else None
     toolbox = _toolbox(hp)
     checkpoint = Path(checkpoint_path) if checkpoint_path is not None else None
     started = time.perf_counter()
@@ -697,7 +738,7 @@ def neuroevolution(
             logbook=_new_logbook(),
             rng=random.Random(hp.seed),  # the state random.seed(hp.seed) gives
         )
-        _evaluate(evaluator, population, n_genes)
+        _evaluate(evaluator, population, n_genes, memo)
         state.hall_of_fame.update(population)
         _record(state, len(population), n_genes)
         elapsed_before = 0.0
@@ -722,7 +763,7 @@ def neuroevolution(
                 offspring, toolbox, hp.crossover_probability, hp.mutation_probability
             )
             invalid = [ind for ind in offspring if not ind.fitness.valid]
-            _evaluate(evaluator, invalid, n_genes)
+            _evaluate(evaluator, invalid, n_genes, memo)
             if hp.elitism:
                 elites = [toolbox.clone(ind) for ind in tools.selBest(state.population, hp.elitism)]
                 worst = np.argsort(_fitness_values(offspring), kind="stable")[: hp.elitism]
