@@ -1,4 +1,9 @@
-"""Command line: ``python -m thesis_lib reproduce --budget quick|thesis [--scheduler ADDRESS]``."""
+"""Command line.
+
+* ``python -m thesis_lib reproduce --budget quick|thesis [--scheduler ADDRESS]`` runs the notebooks;
+* ``python -m thesis_lib make-reference results/thesis`` turns a finished thesis-budget run
+  into the committed reference ``data/reference/thesis`` (:mod:`thesis_lib.reference`).
+"""
 
 from __future__ import annotations
 
@@ -34,7 +39,20 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="stream cell output (default: on for the thesis budget)",
     )
+    ref = sub.add_parser(
+        "make-reference", help="copy a finished thesis-budget run into data/reference/thesis"
+    )
+    ref.add_argument("run", help="the run folder, e.g. results/thesis")
+    ref.add_argument("--out", default=None, help="default: data/reference/thesis")
+    ref.add_argument("--note", default="", help="how the run was made (kept in run_metadata.json)")
     args = parser.parse_args(argv)
+    if args.command == "make-reference":
+        from thesis_lib.reference import REFERENCE_DIR, make_reference
+
+        files = make_reference(args.run, args.out or REFERENCE_DIR, args.note)
+        size = sum(f.stat().st_size for f in files)
+        print(f"{len(files)} files, {size / 1e6:.1f} MB in {files[0].parent}")
+        return 0
 
     notebooks = discover()
     if args.only:

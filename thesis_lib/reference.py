@@ -188,3 +188,99 @@ def compare(
             return Match("bit-identical", what)
         return Match("differs", what)
     return Match("not compared", "file missing")
+
+
+# --------------------------------------------------------------------------- making the reference
+
+KEPT_SUFFIXES = (".png", ".csv", ".md", ".json", ".ipynb", ".gif", ".npy")
+"""The top-level files of a run folder a reference keeps: figures, tables, sidecars,
+executed notebooks, drive GIFs, logbooks and the best CNN and controller vectors."""
+
+LEFT_OUT = (
+    "checkpoints/ (GA checkpoints: their logbooks are exported as CSV)",
+    (
+        "rcnfq_online_checkpoint/ (agents, episode frames, fit checkpoints: the fits' "
+        "histories and the episodes' summaries are exported as CSV)"
+    ),
+    "experience_tuples/ (regenerable: notebook 03 writes them again)",
+    "variants/ (the exercises' runs)",
+    "*.pt (the best CNN is kept as its .npy vector)",
+    "REPORT.md and REPORT.html of the run (written again, comparing with nothing)",
+)
+
+
+def _fit_histories(run_dir: Path) -> list[dict[str, Any]]:
+    rows = []
+    for path in sorted((run_dir / "rcnfq_online_checkpoint" / "fits").glob("*/history.json")):
+        h = json.loads(path.read_text())
+        updates = set(h.get("target_updates", []))
+        for i, (train, val) in enumerate(zip(h["train_loss"], h["validation_loss"])):
+            rows.append(
+                {
+                    "fit": path.parent.name,
+                    "iteration": i,
+                    "train_loss": train,
+                    "validation_loss": val,
+                    "target_update": i in updates,
+                }
+            )
+    return rows
+
+
+def _episode_summaries(run_dir: Path) -> list[dict[str, Any]]:
+    rows = []
+    for path in sorted((run_dir / "rcnfq_online_checkpoint").glob("episode_*.json")):
+        e = json.loads(path.read_text())
+        parts = e.pop("reward_parts", {}) or {}
+        rows.append({**e, **{f"reward {k}": v for k, v in parts.items()}})
+    return rows
+
+
+def make_reference(
+    run_dir: str | Path, out_dir: str | Path = REFERENCE_DIR, note: str = ""
+) -> list[Path]:
+    """Copy a finished ``budget="thesis"`` run folder into ``out_dir`` as the kit's reference.
+
+    Keeps the files of :data:`KEPT_SUFFIXES` (PNGs re-saved losslessly with the
+    smallest encoding), exports the RC-NFQ fits' histories and the episodes'
+    summaries as ``rcnfq_fit_histories.csv`` and ``rcnfq_episodes.csv``, leaves
+    out :data:`LEFT_OUT`, adds ``note`` and the list of what was left out to
+    ``run_metadata.json`` and writes the reference's own REPORT. ``out_dir`` is
+    emptied first. Returns the files written.
+    """
+    import shutil
+
+    import pandas as pd
+    from PIL import Image
+
+    from thesis_lib.report import write_report
+
+    run_dir, out = Path(run_dir).resolve(), Path(out_dir).resolve()
+    meta = read_metadata(run_dir)
+    if meta.get("budget") != "thesis":
+        raise ValueError(
+            f"{run_dir} holds a {meta.get('budget')!r} run; the reference is a thesis-budget run"
+        )
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    for path in sorted(run_dir.iterdir()):
+        if not path.is_file() or path.suffix not in KEPT_SUFFIXES:
+            continue
+        if path.name in ("REPORT.md", "REPORT.html", "run_metadata.json"):
+            continue
+        if path.suffix == ".png":
+            with Image.open(path) as image:
+                image.save(out / path.name, optimize=True)
+        else:
+            shutil.copy2(path, out / path.name)
+    for name, rows in (
+        ("rcnfq_fit_histories.csv", _fit_histories(run_dir)),
+        ("rcnfq_episodes.csv", _episode_summaries(run_dir)),
+    ):
+        if rows:
+            pd.DataFrame(rows).to_csv(out / name, index=False)
+    meta["reference"] = {"note": note, "left_out": list(LEFT_OUT)}
+    (out / "run_metadata.json").write_text(json.dumps(meta, indent=2) + "\n")
+    write_report(out, reference_dir=out)
+    return sorted(p for p in out.iterdir() if p.is_file())

@@ -1,0 +1,108 @@
+"""The committed thesis-scale reference run (data/reference/thesis) and how one is made."""
+
+import json
+import re
+import subprocess
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+
+from thesis_lib.artefacts import save_figure, save_table
+from thesis_lib.reference import KIT_ROOT, REFERENCE_DIR, make_reference
+from thesis_lib.registry import REGISTRY
+
+needs_reference = pytest.mark.skipif(
+    not (REFERENCE_DIR / "run_metadata.json").exists(), reason="no committed reference yet"
+)
+
+
+@needs_reference
+def test_the_reference_lists_all_items_and_every_file_it_names_exists():
+    report = (REFERENCE_DIR / "REPORT.md").read_text()
+    assert f"{len(REGISTRY)} of {len(REGISTRY)} thesis tables and figures" in report
+    for entry in REGISTRY.values():
+        assert f"## {entry.key}." in report, entry.key
+        sidecar = json.loads((REFERENCE_DIR / f"{entry.artefact}.json").read_text())
+        assert sidecar["status"] in ("reproduced", "differs", "regenerated"), entry.key
+        for name in entry.files:
+            assert (REFERENCE_DIR / name).exists(), name
+    named = re.findall(r"\]\(([^)]+)\)", report) + re.findall(r"`([\w.-]+\.\w+)`", report)
+    assert named
+    for name in named:
+        assert (REFERENCE_DIR / name).exists(), f"REPORT.md names {name}, which is not there"
+    meta = json.loads((REFERENCE_DIR / "run_metadata.json").read_text())
+    assert meta["budget"] == "thesis"
+    for notebook, run in meta["notebooks"].items():
+        assert (REFERENCE_DIR / run["output"]).exists(), notebook
+        assert run["seconds"] > 0
+
+
+@needs_reference
+def test_every_reference_figure_is_a_valid_picture_with_something_on_it():
+    figures = sorted(REFERENCE_DIR.glob("*.png"))
+    assert len(figures) >= sum(e.kind == "figure" for e in REGISTRY.values())
+    for path in figures:
+        with Image.open(path) as image:
+            image.verify()
+        with Image.open(path) as image:
+            pixels = np.asarray(image.convert("L"), dtype=float)
+        assert pixels.size > 100 * 100 and pixels.std() > 1.0, f"{path.name} is blank"
+
+
+@needs_reference
+def test_the_reference_is_small_and_was_made_from_a_commit_of_this_history():
+    size = sum(p.stat().st_size for p in REFERENCE_DIR.rglob("*") if p.is_file())
+    assert size <= 15e6, f"the reference is {size / 1e6:.1f} MB (at most 15 MB)"
+    commit = json.loads((REFERENCE_DIR / "run_metadata.json").read_text())["commit"]
+    assert re.fullmatch(r"[0-9a-f]{40}", commit), f"not a clean commit: {commit!r}"
+
+    def git(*args):
+        return subprocess.run(
+            ["git", "-C", str(KIT_ROOT), *args], capture_output=True, text=True, check=False
+        )
+
+    if git("rev-parse", "--is-inside-work-tree").returncode != 0:
+        pytest.skip("not a git checkout")
+    if git("rev-parse", "--is-shallow-repository").stdout.strip() == "true":
+        pytest.skip("a shallow clone may not hold the reference's commit")
+    ancestor = git("merge-base", "--is-ancestor", commit, "HEAD")
+    assert ancestor.returncode == 0, f"the reference's commit {commit} is not an ancestor of HEAD"
+
+
+def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(tmp_path):
+    run = tmp_path / "results" / "thesis"
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    save_figure("Figure 7.2", fig, run, status="differs", verdict="v", values={"best_fitness": 0.9})
+    plt.close(fig)
+    save_table("Table 7.1", pd.DataFrame({"a": [1]}), run, status="reproduced", verdict="v")
+    (run / "checkpoints").mkdir()
+    (run / "checkpoints" / "cnn.npz").write_bytes(b"x")
+    (run / "best_cnn.pt").write_bytes(b"x")
+    (run / "best_cnn.npy").write_bytes(b"x")
+    fits = run / "rcnfq_online_checkpoint" / "fits" / "fit_0"
+    fits.mkdir(parents=True)
+    history = {"train_loss": [1.0, 0.5], "validation_loss": [2.0, 1.5], "target_updates": [1]}
+    (fits / "history.json").write_text(json.dumps(history))
+    (run / "run_metadata.json").write_text(json.dumps({"budget": "thesis", "seed": 0}))
+    out = tmp_path / "reference"
+    files = {p.name for p in make_reference(run, out, note="made in a test")}
+    assert {"figure_7_2.png", "figure_7_2.json", "table_7_1.csv", "best_cnn.npy"} <= files
+    assert {"REPORT.md", "REPORT.html", "rcnfq_fit_histories.csv", "run_metadata.json"} <= files
+    assert "best_cnn.pt" not in files and not (out / "checkpoints").exists()
+    histories = pd.read_csv(out / "rcnfq_fit_histories.csv")
+    assert list(histories["target_update"]) == [False, True]
+    assert "This is the kit's thesis-scale reference run" in (out / "REPORT.md").read_text()
+    meta = json.loads((out / "run_metadata.json").read_text())
+    assert meta["reference"]["note"] == "made in a test"
+    with Image.open(run / "figure_7_2.png") as a, Image.open(out / "figure_7_2.png") as b:
+        assert np.array_equal(np.asarray(a), np.asarray(b))  # lossless
+    (run / "run_metadata.json").write_text(json.dumps({"budget": "quick", "seed": 0}))
+    with pytest.raises(ValueError, match="thesis-budget"):
+        make_reference(run, out)
