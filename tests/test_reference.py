@@ -106,3 +106,11 @@ def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(
     (run / "run_metadata.json").write_text(json.dumps({"budget": "quick", "seed": 0}))
     with pytest.raises(ValueError, match="thesis-budget"):
         make_reference(run, out)
+
+
+def test_progress_bars_settle_to_what_a_terminal_shows():
+    from thesis_lib.reference import settled_progress
+
+    assert settled_progress("gen 1\rgen 2\rgen 3\ndone\n") == "gen 3\ndone\n"
+    assert settled_progress("plain\ntext") == "plain\ntext"
+    assert settled_progress("\rbar 50%\rbar 100%\r") == "bar 100%"

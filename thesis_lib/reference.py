@@ -236,13 +236,36 @@ def _episode_summaries(run_dir: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def settled_progress(text: str) -> str:
+    """Stream text as a terminal shows it: of each line's carriage-return rewrites
+    (tqdm's progress updates) only the last remains. A notebook renders the stream the
+    same way, so an executed notebook's look is unchanged and its file much smaller."""
+
+    def shown(line: str) -> str:
+        return next((part for part in reversed(line.split("\r")) if part), "")
+
+    return "\n".join(shown(line) for line in text.split("\n"))
+
+
+def _copy_notebook(source: Path, target: Path) -> None:
+    notebook = json.loads(source.read_text())
+    for cell in notebook.get("cells", []):
+        for output in cell.get("outputs", []):
+            if output.get("output_type") == "stream":
+                text = output["text"]
+                text = "".join(text) if isinstance(text, list) else text
+                output["text"] = settled_progress(text)
+    target.write_text(json.dumps(notebook, indent=1, ensure_ascii=False) + "\n")
+
+
 def make_reference(
     run_dir: str | Path, out_dir: str | Path = REFERENCE_DIR, note: str = ""
 ) -> list[Path]:
     """Copy a finished ``budget="thesis"`` run folder into ``out_dir`` as the kit's reference.
 
     Keeps the files of :data:`KEPT_SUFFIXES` (PNGs re-saved losslessly with the
-    smallest encoding), exports the RC-NFQ fits' histories and the episodes'
+    smallest encoding, executed notebooks with their progress bars settled,
+    :func:`settled_progress`), exports the RC-NFQ fits' histories and the episodes'
     summaries as ``rcnfq_fit_histories.csv`` and ``rcnfq_episodes.csv``, leaves
     out :data:`LEFT_OUT`, adds ``note`` and the list of what was left out to
     ``run_metadata.json`` and writes the reference's own REPORT. ``out_dir`` is
@@ -272,6 +295,8 @@ def make_reference(
         if path.suffix == ".png":
             with Image.open(path) as image:
                 image.save(out / path.name, optimize=True)
+        elif path.suffix == ".ipynb":
+            _copy_notebook(path, out / path.name)
         else:
             shutil.copy2(path, out / path.name)
     for name, rows in (
