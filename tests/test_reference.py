@@ -17,12 +17,7 @@ from thesis_lib.artefacts import save_figure, save_table
 from thesis_lib.reference import KIT_ROOT, REFERENCE_DIR, make_reference
 from thesis_lib.registry import REGISTRY
 
-needs_reference = pytest.mark.skipif(
-    not (REFERENCE_DIR / "run_metadata.json").exists(), reason="no committed reference yet"
-)
 
-
-@needs_reference
 def test_the_reference_lists_all_items_and_every_file_it_names_exists():
     report = (REFERENCE_DIR / "REPORT.md").read_text()
     assert f"{len(REGISTRY)} of {len(REGISTRY)} thesis tables and figures" in report
@@ -43,7 +38,6 @@ def test_the_reference_lists_all_items_and_every_file_it_names_exists():
         assert run["seconds"] > 0
 
 
-@needs_reference
 def test_every_reference_figure_is_a_valid_picture_with_something_on_it():
     figures = sorted(REFERENCE_DIR.glob("*.png"))
     assert len(figures) >= sum(e.kind == "figure" for e in REGISTRY.values())
@@ -55,7 +49,6 @@ def test_every_reference_figure_is_a_valid_picture_with_something_on_it():
         assert pixels.size > 100 * 100 and pixels.std() > 1.0, f"{path.name} is blank"
 
 
-@needs_reference
 def test_the_reference_is_small_and_was_made_from_a_commit_of_this_history():
     size = sum(p.stat().st_size for p in REFERENCE_DIR.rglob("*") if p.is_file())
     assert size <= 15e6, f"the reference is {size / 1e6:.1f} MB (at most 15 MB)"

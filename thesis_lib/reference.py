@@ -101,8 +101,10 @@ def format_values(values: dict[str, Any] | None) -> str:
         return ""
 
     def one(v: Any) -> str:
-        if isinstance(v, list):
+        if isinstance(v, (list, tuple)):
             return "[" + ", ".join(one(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "(" + ", ".join(f"{k} {one(x)}" for k, x in v.items()) + ")"
         if isinstance(v, float):
             return f"{v:.4g}"
         return str(v)

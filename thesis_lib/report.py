@@ -187,8 +187,11 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
     ]
     if meta.get("commit"):
         lines.append(f"- kit commit: {meta['commit']}")
+    if (meta.get("reference") or {}).get("note"):
+        lines.append(f"- how this reference run was made: {meta['reference']['note']}")
     for name, run in meta.get("notebooks", {}).items():
-        lines.append(f"- `{name}`: {run['seconds']:.1f} s wall time")
+        note = f" ({run['note']})" if run.get("note") else ""
+        lines.append(f"- `{name}`: {run['seconds']:.1f} s wall time{note}")
     for r in results:
         lines += ["", f"## {r.item.key}. {r.item.caption}", ""]
         lines.append(f"*{STATUS_LABEL[r.status]}* — {r.verdict}")
@@ -253,8 +256,13 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
     parts.append(
         "<li>packages: " + esc(", ".join(f"{k} {v}" for k, v in meta["versions"].items())) + "</li>"
     )
+    if meta.get("commit"):
+        parts.append(f"<li>kit commit: <code>{esc(str(meta['commit']))}</code></li>")
+    if (meta.get("reference") or {}).get("note"):
+        parts.append(f"<li>how this reference run was made: {esc(meta['reference']['note'])}</li>")
     for name, run in meta.get("notebooks", {}).items():
-        parts.append(f"<li><code>{esc(name)}</code>: {run['seconds']:.1f} s wall time</li>")
+        note = f" ({esc(run['note'])})" if run.get("note") else ""
+        parts.append(f"<li><code>{esc(name)}</code>: {run['seconds']:.1f} s wall time{note}</li>")
     parts.append("</ul>")
     for r in results:
         parts.append(f"<h2 id='{r.item.artefact}'>{esc(r.item.key)}. {esc(r.item.caption)}</h2>")
@@ -280,7 +288,7 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
 
 
 def _reference_line(meta: dict[str, Any]) -> str:
-    ref = meta.get("reference")
+    ref = meta.get("compared_with")
     if not ref:
         return "No reference run was found to compare with."
     if ref.get("self"):
@@ -307,7 +315,7 @@ def write_report(
     meta = _metadata(results_dir)
     if ref_dir is not None:
         ref_meta = reference.read_metadata(ref_dir)
-        meta["reference"] = {
+        meta["compared_with"] = {
             "self": ref_dir == results_dir,
             "path": _display_path(ref_dir),
             "budget": ref_meta.get("budget"),
