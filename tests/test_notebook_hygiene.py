@@ -12,15 +12,10 @@ REPO = Path(__file__).resolve().parent.parent
 SOLUTIONS_DIR = REPO / "notebooks" / "solutions"
 
 
-REFERENCE_RUN = REPO / "data" / "reference"
-"""Executed notebooks of the committed reference run: outputs, not course notebooks."""
-
-
 def tracked_notebooks() -> list[Path]:
     listed = subprocess.run(
         ["git", "ls-files", "*.ipynb"], cwd=REPO, capture_output=True, text=True, check=False
     ).stdout.split()
-    listed = [p for p in listed if not (REPO / p).is_relative_to(REFERENCE_RUN)]
     on_disk = sorted((REPO / "notebooks").glob("*.ipynb")) + sorted(SOLUTIONS_DIR.glob("*.ipynb"))
     return sorted({REPO / p for p in listed} | set(on_disk))
 

@@ -27,15 +27,18 @@ def test_the_reference_lists_all_items_and_every_file_it_names_exists():
         assert sidecar["status"] in ("reproduced", "differs", "regenerated"), entry.key
         for name in entry.files:
             assert (REFERENCE_DIR / name).exists(), name
-    named = re.findall(r"\]\(([^)]+)\)", report) + re.findall(r"`([\w.-]+\.\w+)`", report)
-    assert named
+    named = re.findall(r"\]\(([^)]+)\)", report)  # the figures it shows
+    assert len(named) >= sum(e.kind == "figure" for e in REGISTRY.values())
     for name in named:
         assert (REFERENCE_DIR / name).exists(), f"REPORT.md names {name}, which is not there"
     meta = json.loads((REFERENCE_DIR / "run_metadata.json").read_text())
     assert meta["budget"] == "thesis"
     for notebook, run in meta["notebooks"].items():
-        assert (REFERENCE_DIR / run["output"]).exists(), notebook
+        page = REFERENCE_DIR / run["output"]
+        assert page.suffix == ".html" and page.exists(), notebook
+        assert "<img" in page.read_text(), f"{page.name} shows no outputs"
         assert run["seconds"] > 0
+    assert not list(REFERENCE_DIR.glob("*.ipynb")), "executed notebooks are kept as HTML pages"
 
 
 def test_every_reference_figure_is_a_valid_picture_with_something_on_it():
@@ -83,17 +86,39 @@ def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(
     fits.mkdir(parents=True)
     history = {"train_loss": [1.0, 0.5], "validation_loss": [2.0, 1.5], "target_updates": [1]}
     (fits / "history.json").write_text(json.dumps(history))
-    (run / "run_metadata.json").write_text(json.dumps({"budget": "thesis", "seed": 0}))
+    import nbformat
+
+    notebook = nbformat.v4.new_notebook()
+    cell = nbformat.v4.new_code_cell("print('hi')")
+    cell.outputs = [nbformat.v4.new_output("stream", name="stderr", text="gen 1\rgen 9\n")]
+    gif = nbformat.v4.new_output("display_data", data={"image/gif": "R0lGODlh", "text/plain": "x"})
+    notebook.cells = [nbformat.v4.new_markdown_cell("# Title"), cell]
+    notebook.cells[1].outputs.append(gif)
+    nbformat.write(notebook, run / "01_x.ipynb")
+    (run / "run_metadata.json").write_text(
+        json.dumps(
+            {
+                "budget": "thesis",
+                "seed": 0,
+                "notebooks": {"01_x.ipynb": {"seconds": 1.0, "output": "01_x.ipynb"}},
+            }
+        )
+    )
     out = tmp_path / "reference"
     files = {p.name for p in make_reference(run, out, note="made in a test")}
     assert {"figure_7_2.png", "figure_7_2.json", "table_7_1.csv", "best_cnn.npy"} <= files
     assert {"REPORT.md", "REPORT.html", "rcnfq_fit_histories.csv", "run_metadata.json"} <= files
     assert "best_cnn.pt" not in files and not (out / "checkpoints").exists()
+    assert "01_x.ipynb" not in files
+    page = (out / "01_x.html").read_text()
+    assert "Title" in page and "gen 9" in page and "gen 1" not in page
+    assert "data:image/gif;base64,R0lGODlh" in page  # the animation survives
     histories = pd.read_csv(out / "rcnfq_fit_histories.csv")
     assert list(histories["target_update"]) == [False, True]
     assert "This is the kit's thesis-scale reference run" in (out / "REPORT.md").read_text()
     meta = json.loads((out / "run_metadata.json").read_text())
     assert meta["reference"]["note"] == "made in a test"
+    assert meta["notebooks"]["01_x.ipynb"]["output"] == "01_x.html"
     with Image.open(run / "figure_7_2.png") as a, Image.open(out / "figure_7_2.png") as b:
         assert np.array_equal(np.asarray(a), np.asarray(b))  # lossless
     (run / "run_metadata.json").write_text(json.dumps({"budget": "quick", "seed": 0}))

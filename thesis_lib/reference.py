@@ -196,7 +196,8 @@ def compare(
 
 KEPT_SUFFIXES = (".png", ".csv", ".md", ".json", ".ipynb", ".gif", ".npy")
 """The top-level files of a run folder a reference keeps: figures, tables, sidecars,
-executed notebooks, drive GIFs, logbooks and the best CNN and controller vectors."""
+executed notebooks (as HTML pages, :func:`notebook_page`), drive GIFs, logbooks and the
+best CNN and controller vectors."""
 
 LEFT_OUT = (
     "checkpoints/ (GA checkpoints: their logbooks are exported as CSV)",
@@ -249,15 +250,36 @@ def settled_progress(text: str) -> str:
     return "\n".join(shown(line) for line in text.split("\n"))
 
 
-def _copy_notebook(source: Path, target: Path) -> None:
-    notebook = json.loads(source.read_text())
-    for cell in notebook.get("cells", []):
+_PAGE_STYLE = (
+    "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#1f2328}"
+    "pre{background:#f6f8fa;padding:6px;overflow-x:auto}img{max-width:100%}"
+    "table{border-collapse:collapse}td,th{border:1px solid #d0d7de;padding:2px 6px}"
+)
+
+
+def notebook_page(source: Path, target: Path) -> None:
+    """An executed notebook as one self-contained HTML page (code, text and every output,
+    images embedded), its progress bars settled (:func:`settled_progress`).
+
+    The reference keeps executed notebooks as pages, not ``.ipynb`` files: the kit's
+    notebooks are committed without outputs, and a page opens in any browser.
+    """
+    import nbformat
+    from nbconvert import HTMLExporter
+
+    notebook = nbformat.read(source, as_version=4)
+    for cell in notebook.cells:
         for output in cell.get("outputs", []):
             if output.get("output_type") == "stream":
-                text = output["text"]
-                text = "".join(text) if isinstance(text, list) else text
-                output["text"] = settled_progress(text)
-    target.write_text(json.dumps(notebook, indent=1, ensure_ascii=False) + "\n")
+                output["text"] = settled_progress(output["text"])
+            gif = output.get("data", {}).pop("image/gif", None)
+            if gif is not None:  # nbconvert drops GIFs; keep the animation as an <img>
+                output["data"]["text/html"] = f"<img src='data:image/gif;base64,{gif}'>"
+    body, _ = HTMLExporter(template_name="basic").from_notebook_node(notebook)
+    target.write_text(
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{source.name}</title>"
+        f"<style>{_PAGE_STYLE}</style></head><body>\n{body}\n</body></html>\n"
+    )
 
 
 def make_reference(
@@ -266,8 +288,7 @@ def make_reference(
     """Copy a finished ``budget="thesis"`` run folder into ``out_dir`` as the kit's reference.
 
     Keeps the files of :data:`KEPT_SUFFIXES` (PNGs re-saved losslessly with the
-    smallest encoding, executed notebooks with their progress bars settled,
-    :func:`settled_progress`), exports the RC-NFQ fits' histories and the episodes'
+    smallest encoding, executed notebooks as pages, :func:`notebook_page`), exports the RC-NFQ fits' histories and the episodes'
     summaries as ``rcnfq_fit_histories.csv`` and ``rcnfq_episodes.csv``, leaves
     out :data:`LEFT_OUT`, adds ``note`` and the list of what was left out to
     ``run_metadata.json`` and writes the reference's own REPORT. ``out_dir`` is
@@ -298,7 +319,7 @@ def make_reference(
             with Image.open(path) as image:
                 image.save(out / path.name, optimize=True)
         elif path.suffix == ".ipynb":
-            _copy_notebook(path, out / path.name)
+            notebook_page(path, out / f"{path.stem}.html")
         else:
             shutil.copy2(path, out / path.name)
     for name, rows in (
@@ -307,6 +328,8 @@ def make_reference(
     ):
         if rows:
             pd.DataFrame(rows).to_csv(out / name, index=False)
+    for run in meta.get("notebooks", {}).values():
+        run["output"] = f"{Path(run['output']).stem}.html"
     meta["reference"] = {"note": note, "left_out": list(LEFT_OUT)}
     (out / "run_metadata.json").write_text(json.dumps(meta, indent=2) + "\n")
     write_report(out, reference_dir=out)
