@@ -14,7 +14,8 @@ import pytest
 from PIL import Image
 
 from thesis_lib.artefacts import save_figure, save_table
-from thesis_lib.reference import KIT_ROOT, REFERENCE_DIR, make_reference
+from thesis_lib.notebooks import REPO_ROOT
+from thesis_lib.reference import REFERENCE_DIR, make_reference
 from thesis_lib.registry import REGISTRY
 
 
@@ -60,7 +61,7 @@ def test_the_reference_is_small_and_was_made_from_a_commit_of_this_history():
 
     def git(*args):
         return subprocess.run(
-            ["git", "-C", str(KIT_ROOT), *args], capture_output=True, text=True, check=False
+            ["git", "-C", str(REPO_ROOT), *args], capture_output=True, text=True, check=False
         )
 
     if git("rev-parse", "--is-inside-work-tree").returncode != 0:

@@ -274,11 +274,14 @@ def kit_commit() -> str:
     """The kit's git commit (``<sha>``, ``<sha>-dirty`` with uncommitted changes to
     tracked files, or ``unknown`` outside a git checkout): the code a run's results
     came from."""
-    root = NOTEBOOKS_DIR.parent
 
     def git(*args: str) -> str:
         return subprocess.run(
-            ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30, check=True
+            ["git", "-C", str(REPO_ROOT), *args],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=True,
         ).stdout.strip()
 
     try:

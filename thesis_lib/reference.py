@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
+from thesis_lib.notebooks import REPO_ROOT
 from thesis_lib.registry import Item
 
-KIT_ROOT = Path(__file__).resolve().parent.parent
-REFERENCE_DIR = KIT_ROOT / "data" / "reference" / "thesis"
+REFERENCE_DIR = REPO_ROOT / "data" / "reference" / "thesis"
 """Where the committed reference run lives."""
 
 
@@ -183,13 +183,11 @@ def compare(
             n for n in set(run_values) | set(ref_values) if run_values.get(n) != ref_values.get(n)
         )
         return Match("differs", "numbers that differ: " + ", ".join(changed))
-    files = [(run_dir / name, reference_dir / name) for name in entry.files[:1]]
-    if all(a.exists() and b.exists() for a, b in files):
-        what = "pixels" if entry.kind == "figure" else "CSV"
-        if all(_same_file(a, b) for a, b in files):
-            return Match("bit-identical", what)
-        return Match("differs", what)
-    return Match("not compared", "file missing")
+    run_file, ref_file = run_dir / entry.files[0], reference_dir / entry.files[0]
+    if not (run_file.exists() and ref_file.exists()):
+        return Match("not compared", "file missing")
+    what = "pixels" if entry.kind == "figure" else "CSV"
+    return Match("bit-identical" if _same_file(run_file, ref_file) else "differs", what)
 
 
 # --------------------------------------------------------------------------- making the reference

@@ -24,6 +24,7 @@ from typing import Any
 import pandas as pd
 
 from thesis_lib import reference
+from thesis_lib.notebooks import REPO_ROOT
 from thesis_lib.registry import REGISTRY, Item
 from thesis_lib.tables import to_markdown
 
@@ -130,8 +131,7 @@ def notebook_items(results_dir: str | Path, notebook: str) -> pd.DataFrame:
 
 
 def _metadata(results_dir: Path) -> dict[str, Any]:
-    path = results_dir / "run_metadata.json"
-    meta = json.loads(path.read_text()) if path.exists() else {}
+    meta = reference.read_metadata(results_dir)
     versions = {}
     for name in PACKAGES:
         try:
@@ -330,6 +330,6 @@ def write_report(
 
 def _display_path(path: Path) -> str:
     try:
-        return str(path.relative_to(reference.KIT_ROOT))
+        return str(path.relative_to(REPO_ROOT))
     except ValueError:
         return str(path)
