@@ -42,7 +42,9 @@ batch-invariant and every car is simulated on its own). For such an evaluator a
 run scores each distinct genome once and looks repeated ones up: in a converging
 population most invalidated offspring are bit-for-bit copies (crossover of two
 identical parents, or no gene mutated), e.g. 11 of the 49 offspring per
-generation were new in a 96 x 100 run at mutation probability 0.02. The results
+generation were new in a 96 x 100 run at mutation probability 0.02 on a cheap stand-in
+objective, and 209 of 618 raced controllers in 10 generations of the real race
+(``benchmarks/neuroevolution.py --only memo``). The results
 are the same as scoring every offspring; the memo lives only while the run does
 (a resumed run starts a new one and gets the same numbers).
 """
