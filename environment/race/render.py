@@ -344,11 +344,9 @@ class Renderer:
         texels = self._rgb if rgb else self._luma
         ch = (3,) if rgb else ()
 
-        # Ground: texel coordinates of every pixel are a (N, 3) @ (3, K) product.
-        ax = torch.from_numpy(np.stack([rel[:, 0], c, -sn], axis=1)).to(self._index_dtype)
-        ay = torch.from_numpy(np.stack([rel[:, 1], sn, c], axis=1)).to(self._index_dtype)
-        tx = ax @ g.basis
-        ty = ay @ g.basis
+        # Ground: texel coordinates of every pixel, (N, 1) x (1, K) terms added in one order.
+        tx = _per_car_sum((rel[:, 0], c, -sn), g.basis, self._index_dtype)
+        ty = _per_car_sum((rel[:, 1], sn, c), g.basis, self._index_dtype)
         xmax, ymax, offset = self._pixel_limits(tix, g)
         tx = torch.clamp(tx, self._zero, xmax).floor_()
         ty = torch.clamp(ty, self._zero, ymax).floor_()
@@ -386,18 +384,15 @@ class Renderer:
         in_band = rows < r_band
         shade = torch.clamp(1.0 - depth / 250.0, 0.55, 1.0)
         panel = torch.remainder(torch.floor(arc / 3.0), 2.0) > 0.5  # alternating 3 m panels
-        body_rgb = torch.where(
-            panel[..., None], torch.tensor([205.0] * 3), torch.tensor([150.0] * 3)
-        )
-        band_rgb = torch.tensor([175.0, 40.0, 40.0]).expand_as(body_rgb)
         if rgb:
+            body_rgb = torch.where(panel[..., None], *_WALL_RGB[:2])
+            band_rgb = _WALL_RGB[2].expand_as(body_rgb)
             body_c = (body_rgb * shade[..., None]).round().to(torch.uint8)  # (N, s, 3)
             band_c = (band_rgb * shade[..., None]).round().to(torch.uint8)
             wall = _select(in_band[..., None], band_c[:, None], body_c[:, None])
             return _select(is_wall[..., None], wall, frame)
-        luma = torch.tensor(LUMA, dtype=torch.float32)
-        body_l = ((body_rgb @ luma) * shade).round().to(torch.uint8)
-        band_l = ((band_rgb @ luma) * shade).round().to(torch.uint8)
+        body_l = (torch.where(panel, *_WALL_LUMA[:2]) * shade).round().to(torch.uint8)
+        band_l = (_WALL_LUMA[2] * shade).round().to(torch.uint8)
         wall = _select(in_band, band_l[:, None, :], body_l[:, None, :])
         return _select(is_wall, wall, frame)
 
@@ -431,7 +426,7 @@ class Renderer:
         # Few, fused tensor operations per step: at 192 cars x 64 columns the march is
         # bound by the per-operation overhead, not by arithmetic.
         def lookup(table):
-            cell = torch.addcmul(p0, t, d).clamp_(min=0.0)
+            cell = (t * d).add_(p0).clamp_(min=0.0)  # a product, then a sum: no fused multiply-add
             cell = torch.minimum(cell, upper, out=cell).floor_()
             index = cell[1].mul_(fnx).add_(cell[0]).add_(off)  # exact: float32 integers < 2**24
             return table.index_select(0, index.int().view(-1)).view(index.shape)
@@ -440,6 +435,31 @@ class Renderer:
             step = torch.maximum(lookup(self._wall), (t * 0.01).add_(0.02))
             t = t.add_(step).clamp_(max=cam.max_distance)
         return t.clamp(min=0.05), lookup(self._arc)
+
+
+_WALL_RGB = tuple(
+    torch.tensor(colour) for colour in ([205.0] * 3, [150.0] * 3, [175.0, 40.0, 40.0])
+)
+"""Colours of the wall's light panel, dark panel and red band."""
+
+_WALL_LUMA = tuple(
+    torch.tensor(float(np.dot(colour.double().numpy(), LUMA))) for colour in _WALL_RGB
+)
+"""Their BT.601 luminances, computed once (a per-car ``(N, s, 3) @ (3,)`` product would
+take its rounding from a BLAS kernel chosen by the batch size)."""
+
+
+def _per_car_sum(terms: tuple[np.ndarray, ...], basis: torch.Tensor, dtype: torch.dtype):
+    """``sum_j terms[j][:, None] * basis[j][None, :]`` as (N, K), the same bits for a car in
+    any batch: each product and each sum is one IEEE operation per element, added in the
+    order of ``terms``. A matrix product ``(N, 3) @ (3, K)`` would be shorter, but BLAS picks
+    its kernel (and so its rounding) by N, which made a lone car's frame differ by a pixel
+    from the same car's frame in a batch (seen with MKL on an AVX2 CPU)."""
+    out = None
+    for j, term in enumerate(terms):
+        part = torch.from_numpy(np.ascontiguousarray(term)).to(dtype)[:, None] * basis[j]
+        out = part if out is None else out.add_(part)
+    return out
 
 
 def _select(mask: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
