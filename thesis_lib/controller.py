@@ -274,10 +274,13 @@ class BatchedPolicyEvaluator:
     """
 
     deterministic = True
-    """A controller's fitness depends on its own genes alone: every car races on its own
-    and the CNN forward is batch-invariant (:mod:`thesis_lib.compressor_forward`), so
-    :func:`~thesis_lib.neuroevolution.neuroevolution` races each distinct genome once
-    (``tests/test_controller.py`` checks a genome's fitness alone and in a population)."""
+    """A controller's fitness depends on its own genes alone: every car races on its own,
+    the renderer draws a car's frame with the same bits in any batch
+    (:mod:`environment.race.render`) and the CNN forward is batch-invariant
+    (:mod:`thesis_lib.compressor_forward`), so
+    :func:`~thesis_lib.neuroevolution.neuroevolution` races each distinct genome once.
+    ``tests/test_row_invariance.py`` checks whole races alone and in batches of 2, 7 and
+    64, at this CPU's dispatch level and at the older ones (:mod:`thesis_lib.cpu`)."""
 
     def __init__(
         self, cnn: CNNCompressor, config: PolicyEvaluationConfig = PolicyEvaluationConfig()

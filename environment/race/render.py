@@ -30,6 +30,22 @@ averaged over 4x4 blocks -- :func:`downsample_luminance`.
 Mirror tracks (``Track.mirror_of``) also mirror their scenery, so the frame on
 track B at a mirrored pose is the left-right flip of the frame on track A.
 
+Batch invariance
+----------------
+A car's frame is the same bits whatever other cars share the call, on every
+CPU: a race is chaotic, and the GA's fitness memo and parallel evaluators
+assume a car's race depends on that car alone. So every float operation whose
+result reaches a pixel is either one IEEE operation per element (a product, a
+sum, a comparison, ``floor``: correctly rounded, the same bits in a SIMD lane
+as in a scalar tail) or a table lookup; there is no matrix product, whose BLAS
+kernel and rounding depend on the batch size, and no fused multiply-add
+(``addcmul``), which rounds once in a vector lane but may round twice in the
+scalar code that handles a batch's last few elements. The ground's ``(N, 3) @
+(3, K)`` texel product was such a case: on an AVX2 CPU, MKL's kernel for 2 cars
+rounded one texel coordinate differently from its kernel for 4, and a lone
+car's frame differed by one pixel. ``tests/test_row_invariance.py`` checks
+whole races alone and in batches.
+
 Track textures and their caches are :mod:`environment.race.textures`.
 """
 
