@@ -32,8 +32,8 @@ track B at a mirrored pose is the left-right flip of the frame on track A.
 
 Batch invariance
 ----------------
-A car's frame is the same bits whatever other cars share the call, on every
-CPU: a race is chaotic, and the GA's fitness memo and parallel evaluators
+A car's frame is the same bits whatever other cars share the call, at every
+dispatch level: a race is chaotic, and the GA's fitness memo and parallel evaluators
 assume a car's race depends on that car alone. So every float operation whose
 result reaches a pixel is either one IEEE operation per element (a product, a
 sum, a comparison, ``floor``: correctly rounded, the same bits in a SIMD lane
