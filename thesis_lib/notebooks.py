@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from thesis_lib.budgets import BUDGET_NAMES
+from thesis_lib.cpu import cpu_description, cpu_model
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
@@ -257,7 +258,8 @@ def _write_metadata(results_dir: Path, budget: str, seed: int, runs: list[Notebo
         "python": platform.python_version(),
         "platform": platform.platform(),
         "cpu_count": os.cpu_count(),
-        "cpu_model": _cpu_model(),
+        "cpu_model": cpu_model(),
+        "cpu": cpu_description(),
         "notebooks": previous,
     }
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
@@ -290,13 +292,3 @@ def kit_commit() -> str:
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return f"{sha}-dirty" if dirty else sha
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
