@@ -58,6 +58,7 @@ def test_network_features_equal_the_plain_module(network, frames):
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.invariance
 @pytest.mark.parametrize("batch", [1, 7, 64, 192])
 def test_network_features_are_bit_identical_whatever_the_batch(network, frames, batch):
     layers = network_layers(network)
@@ -74,6 +75,7 @@ def test_a_batch_pads_to_the_fixed_chunk_without_changing_the_frames(network, fr
     assert network_features(network, frames[:n]).shape == (n, 3)
 
 
+@pytest.mark.invariance
 def test_population_features_equal_each_network_and_the_policy_path(network, frames):
     rng = np.random.default_rng(0)
     pop = rng.normal(0, 0.4, (12, N_PARAMETERS)).astype(np.float32)

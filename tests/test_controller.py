@@ -49,6 +49,7 @@ def test_control_mapping_of_section_7_4():
         control_mapping(np.zeros((2, 2)))
 
 
+@pytest.mark.invariance
 def test_batched_evaluation_equals_one_controller_at_a_time(cnn, controllers):
     batched = evaluate_population(controllers, cnn, SHORT)
     assert batched.track_fitness.shape == (3, 2)
@@ -116,6 +117,7 @@ def test_same_seed_same_logbook_and_resume_is_exact(cnn, tmp_path):
     np.testing.assert_array_equal(resumed.best_individual, full.best_individual)
 
 
+@pytest.mark.invariance
 def test_memoised_fitness_gives_the_run_that_scores_every_offspring(cnn):
     """BatchedPolicyEvaluator is deterministic, so the GA races each distinct genome once;
     the run is the same as one whose evaluator scores every invalidated offspring."""
@@ -230,6 +232,7 @@ def test_grid_checkpoints_are_tied_to_the_cnn_they_were_made_with(cnn, tmp_path)
     assert len(list(tmp_path.glob("rnn_seed0_mutpb0.20_tour2_*.npz"))) == 2
 
 
+@pytest.mark.invariance
 def test_grid_in_worker_processes_equals_the_sequential_grid(cnn, tmp_path):
     """workers=2 runs two configurations side by side; every run is the same computation."""
     from dataclasses import replace

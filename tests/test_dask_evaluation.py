@@ -51,6 +51,7 @@ def test_local_cluster_binds_to_localhost_with_single_thread_workers(client):
     assert all(address.startswith("tcp://127.0.0.1:") for address in client.nthreads())
 
 
+@pytest.mark.invariance
 def test_a_cnn_generation_has_the_in_process_fitness_for_any_chunking(client):
     images = training_images()
     population = np.random.default_rng(0).uniform(-1.5, 1.5, (12, CNN_PARAMETERS))
@@ -62,6 +63,7 @@ def test_a_cnn_generation_has_the_in_process_fitness_for_any_chunking(client):
             assert np.array_equal(evaluator(population), expected)
 
 
+@pytest.mark.invariance
 def test_an_rnn_generation_of_short_races_has_the_in_process_fitness(client):
     config = PolicyEvaluationConfig(episode_steps=25)
     population = rnn_population(7)
