@@ -9,6 +9,7 @@ import matplotlib.pyplot as plt
 import pandas as pd
 import pytest
 
+from thesis_lib import reference
 from thesis_lib.artefacts import save_figure, save_table
 from thesis_lib.registry import REGISTRY, item
 from thesis_lib.report import write_report
@@ -128,3 +129,49 @@ def test_a_quick_run_shows_the_three_values_but_is_not_compared(tmp_path):
     # No reference folder: every item says so.
     _, _, alone = write_report(run, reference_dir=tmp_path / "nowhere")
     assert all(i.match is None for i in alone)
+
+
+def _figure_7_4(folder, best, configuration="0.20/2", driver=275.87):
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, best])
+    values = {"best": best, "best_configuration": configuration, "driver": driver, "seeds": 1}
+    save_figure("Figure 7.4", fig, folder, status="reproduced", verdict="v", values=values)
+    plt.close(fig)
+
+
+def test_measured_tolerances_hold_a_rerun_to_the_spread_of_seeds_and_dispatch_levels(
+    tmp_path, monkeypatch
+):
+    runs = [_run(tmp_path / f"seed{k}", budget="quick", seed=k) for k in (1, 2, 3)]
+    for folder, best, configuration in zip(
+        runs, (240.0, 250.0, 244.0), ("0.20/2", "0.02/2", "0.20/2")
+    ):
+        _figure_7_4(folder, best, configuration)
+    table = reference.measure_tolerances(runs, note="three seeds")
+    rule = table["items"]["Figure 7.4"]
+    assert rule["best"] == {"width": [20.0], "range": [10.0]}  # 2 x (250 - 240)
+    assert rule["driver"] == {"width": [0.0], "range": [0.0]}  # the same in every run
+    assert rule["seeds"]["width"] == [0.0]
+    assert rule["best_configuration"] == {"varies": ["0.20/2", "0.02/2"]}
+    assert "3 quick-budget runs" in table["how"]
+    monkeypatch.setattr(reference, "TOLERANCE_DIR", tmp_path / "tolerances")
+    (tmp_path / "tolerances").mkdir()
+    (tmp_path / "tolerances" / "quick.json").write_text(json.dumps(table))
+
+    ref = _run(tmp_path / "ref", budget="quick")
+    run = _run(tmp_path / "run", budget="quick")
+    _figure_7_4(ref, 244.0)
+    _figure_7_4(run, 244.0 + 19.0, configuration="0.02/2")
+    match = _matches(run, ref)["Figure 7.4"]
+    assert match.label == "within tolerance", match
+    assert "best by 19 of ±20" in match.detail and "best_configuration" in match.detail
+    assert match.verdicts_agree and "verdicts agree (reproduced)" in str(match)
+    _figure_7_4(run, 244.0 + 21.0)
+    assert _matches(run, ref)["Figure 7.4"].label == "differs"
+    _figure_7_4(run, 244.0, driver=275.88)  # the same in every measured run: must be identical
+    match = _matches(run, ref)["Figure 7.4"]
+    assert match.label == "differs" and "driver" in match.detail
+    _figure_7_4(run, 244.0)
+    assert _matches(run, ref)["Figure 7.4"].label == "bit-identical"
+    with pytest.raises(ValueError, match="at least 2 finished runs of one budget"):
+        reference.measure_tolerances([runs[0], _run(tmp_path / "t", budget="thesis")])

@@ -2,7 +2,11 @@
 
 * ``python -m thesis_lib reproduce --budget quick|thesis [--scheduler ADDRESS]`` runs the notebooks;
 * ``python -m thesis_lib make-reference results/thesis`` turns a finished thesis-budget run
-  into the committed reference ``data/reference/thesis`` (:mod:`thesis_lib.reference`).
+  into the committed reference ``data/reference/thesis`` (:mod:`thesis_lib.reference`);
+* ``python -m thesis_lib compare RUN REFERENCE`` writes RUN's report compared with another
+  run folder of the same budget and seed (another CPU, another dispatch level), item by item;
+* ``python -m thesis_lib measure-tolerances RUN RUN ... --out data/tolerances/quick.json``
+  measures the tolerance table from runs with other seeds or dispatch levels.
 """
 
 from __future__ import annotations
@@ -45,7 +49,27 @@ def main(argv: list[str] | None = None) -> int:
     ref.add_argument("run", help="the run folder, e.g. results/thesis")
     ref.add_argument("--out", default=None, help="default: data/reference/thesis")
     ref.add_argument("--note", default="", help="how the run was made (kept in run_metadata.json)")
+    cmp = sub.add_parser("compare", help="write RUN's report compared with another run folder")
+    cmp.add_argument("run", help="a run folder, e.g. results/quick")
+    cmp.add_argument("reference", help="the run folder to compare with")
+    tol = sub.add_parser("measure-tolerances", help="measure a tolerance table from several runs")
+    tol.add_argument("runs", nargs="+", help="finished run folders of one budget")
+    tol.add_argument("--out", required=True, help="e.g. data/tolerances/quick.json")
+    tol.add_argument("--note", default="", help="how the runs were made")
     args = parser.parse_args(argv)
+    if args.command == "compare":
+        return _compare(args.run, args.reference)
+    if args.command == "measure-tolerances":
+        import json
+        from pathlib import Path
+
+        from thesis_lib.reference import measure_tolerances
+
+        table = measure_tolerances(args.runs, args.note)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(table, indent=1) + "\n")
+        print(f"{len(table['items'])} items measured: {table['how']} -> {args.out}")
+        return 0
     if args.command == "make-reference":
         from thesis_lib.reference import REFERENCE_DIR, make_reference
 
@@ -72,6 +96,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nFAILED: {exc}", file=sys.stderr)
         return 1
     return 0
+
+
+def _compare(run: str, other: str) -> int:
+    """Write ``run``'s REPORT against ``other`` and print each item's match; exit 1 if any
+    item differs or its verdict does not agree."""
+    from thesis_lib.report import write_report
+
+    md_path, _, items = write_report(run, reference_dir=other)
+    bad = 0
+    for item in items:
+        if item.match is None:
+            print(f"{item.item.key}: not compared ({other} holds no run)")
+            bad += 1
+            continue
+        print(f"{item.item.key}: {item.match}")
+        bad += item.match.label == "differs" or item.match.verdicts_agree is False
+    print(f"Report: {md_path}")
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":

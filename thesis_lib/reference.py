@@ -16,15 +16,26 @@ thesis-budget run, whether this run matches the reference:
 * **not compared** -- the run has another budget or seed than the reference, or
   one of the two lacks the item.
 
-Tolerances come from a measured spread only. Notebook 01 runs the Figure 7.2
-sweep with 5 seeds and records the seeds' standard deviation of the best
-fitness at the thesis's mutation probability (``seed_sd``); a rerun's best
-fitness counts as the same result when it lies within two of those standard
-deviations of the reference's. No other item has a measured seed-to-seed
-spread (notebook 02 and 03 run one seed at the thesis's scale), so every other
-item must match exactly. Float numbers from another CPU or library version can
-differ in the last bits and then make a chaotic race or fit diverge: such an
-item "differs" and the verdicts of both runs say by how much.
+Tolerances come from a measured spread only, in two ways:
+
+* an item that runs several seeds carries its own spread: notebook 01 runs the
+  Figure 7.2 sweep with 5 seeds and records the standard deviation of the best
+  fitness (``seed_sd``), and a rerun's best fitness counts as the same result
+  within two of them (:data:`TOLERANCES`);
+* every other number is held to the measured table of its budget,
+  ``data/tolerances/<budget>.json`` (:func:`measure_tolerances`): twice the
+  range of that number over runs with other seeds and at other dispatch levels
+  (:mod:`thesis_lib.cpu`). The reason: a float rounded differently on another
+  CPU, early in a chaotic race or fit, acts like a new seed, so the seed-to-seed
+  spread is the scale of an honest rerun's difference. A number that was the
+  same in every measured run (a parameter count, an iteration count) must be
+  identical; a label that changed with the seed (which configuration was best)
+  may differ.
+
+Without a table for its budget, every number must be identical. Each item's
+verdict (its sidecar's ``status``, "reproduced" or "differs" from the thesis)
+is derived by the notebook from the run's own numbers, so :class:`Match` also
+says whether the two runs' verdicts agree.
 """
 
 from __future__ import annotations
@@ -42,6 +53,12 @@ from thesis_lib.registry import Item
 
 REFERENCE_DIR = REPO_ROOT / "data" / "reference" / "thesis"
 """Where the committed reference run lives."""
+
+TOLERANCE_DIR = REPO_ROOT / "data" / "tolerances"
+"""The measured tolerance tables, one ``<budget>.json`` each (:func:`measure_tolerances`)."""
+
+TOLERANCE_TIMES = 2.0
+"""A measured tolerance is this many times the range seen over the measured runs."""
 
 
 @dataclass(frozen=True)
@@ -78,9 +95,23 @@ class Match:
     label: str
     """"bit-identical", "within tolerance", "differs", "not compared" or "this is the reference"."""
     detail: str = ""
+    verdicts: tuple[str, str] | None = None
+    """This run's and the reference's status ("reproduced", "differs", ...), when both exist."""
+
+    @property
+    def verdicts_agree(self) -> bool | None:
+        return None if self.verdicts is None else self.verdicts[0] == self.verdicts[1]
 
     def __str__(self) -> str:
-        return f"{self.label} ({self.detail})" if self.detail else self.label
+        text = f"{self.label} ({self.detail})" if self.detail else self.label
+        if self.verdicts is not None and self.label != "this is the reference":
+            here, there = self.verdicts
+            text += (
+                f"; verdicts agree ({here})"
+                if here == there
+                else f"; verdicts differ ({here} here, {there} in the reference)"
+            )
+        return text
 
 
 def read_sidecar(results_dir: Path, entry: Item) -> dict[str, Any] | None:
@@ -151,8 +182,12 @@ def compare(
     run_meta: dict[str, Any],
     reference_dir: Path,
     reference_meta: dict[str, Any],
+    measured: dict[str, Any] | None = None,
 ) -> Match:
-    """How ``entry`` in ``run_dir`` compares with the reference (see the module docstring)."""
+    """How ``entry`` in ``run_dir`` compares with the reference (see the module docstring).
+
+    ``measured`` is the tolerance table of the runs' budget (:func:`read_tolerances`).
+    """
     run_dir, reference_dir = Path(run_dir).resolve(), Path(reference_dir).resolve()
     if run_dir == reference_dir:
         return Match("this is the reference")
@@ -168,26 +203,156 @@ def compare(
         return Match(
             "not compared", "missing from " + ("this run" if run is None else "the reference")
         )
-    run_values, ref_values = run.get("values") or {}, ref.get("values") or {}
-    if ref_values or run_values:
-        if run_values == ref_values:
-            return Match("bit-identical")
-        tolerance = TOLERANCES.get(entry.key)
-        if tolerance is not None:
-            ok, detail = _within(run_values, ref_values, tolerance)
-            if ok:
-                return Match("within tolerance", detail)
-            if detail:
-                return Match("differs", detail)
-        changed = sorted(
-            n for n in set(run_values) | set(ref_values) if run_values.get(n) != ref_values.get(n)
-        )
-        return Match("differs", "numbers that differ: " + ", ".join(changed))
+    verdicts = (run.get("status", "?"), ref.get("status", "?"))
+    label, detail = _compare_values(entry, run_dir, reference_dir, run, ref, measured)
+    return Match(label, detail, verdicts)
+
+
+def _compare_values(
+    entry: Item,
+    run_dir: Path,
+    reference_dir: Path,
+    run: dict[str, Any],
+    ref: dict[str, Any],
+    measured: dict[str, Any] | None,
+) -> tuple[str, str]:
     run_file, ref_file = run_dir / entry.files[0], reference_dir / entry.files[0]
-    if not (run_file.exists() and ref_file.exists()):
-        return Match("not compared", "file missing")
+    same_file = run_file.exists() and ref_file.exists() and _same_file(run_file, ref_file)
     what = "pixels" if entry.kind == "figure" else "CSV"
-    return Match("bit-identical" if _same_file(run_file, ref_file) else "differs", what)
+    run_values, ref_values = run.get("values") or {}, ref.get("values") or {}
+    if not (ref_values or run_values):
+        if not (run_file.exists() and ref_file.exists()):
+            return "not compared", "file missing"
+        return ("bit-identical" if same_file else "differs"), what
+    if run_values == ref_values:
+        if same_file:
+            return "bit-identical", ""
+        return "within tolerance", f"every number identical, the {what} not"
+    tolerance = TOLERANCES.get(entry.key)
+    if tolerance is not None:
+        ok, detail = _within(run_values, ref_values, tolerance)
+        if ok:
+            return "within tolerance", detail
+        if detail:
+            return "differs", detail
+    table = (measured or {}).get("items", {}).get(entry.key)
+    if table is not None:
+        ok, detail = _within_measured(run_values, ref_values, table, measured)
+        return ("within tolerance" if ok else "differs"), detail
+    changed = sorted(
+        n for n in set(run_values) | set(ref_values) if run_values.get(n) != ref_values.get(n)
+    )
+    return "differs", "numbers that differ: " + ", ".join(changed)
+
+
+# --------------------------------------------------------------------------- measured tolerances
+
+
+def _leaves(value: Any) -> list[Any]:
+    """A sidecar value as a flat list: numbers stay numbers, anything else is one leaf."""
+    if isinstance(value, dict):
+        return [leaf for v in value.values() for leaf in _leaves(v)]
+    if isinstance(value, (list, tuple)):
+        return [leaf for v in value for leaf in _leaves(v)]
+    return [value]
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _value_tolerance(seen: list[Any]) -> dict[str, Any]:
+    """The tolerance of one value from what the measured runs gave for it."""
+    leaves = [_leaves(v) for v in seen]
+    numeric = all(_is_number(x) for row in leaves for x in row)
+    if numeric and len({len(row) for row in leaves}) == 1:
+        ranges = [float(np.ptp([row[i] for row in leaves])) for i in range(len(leaves[0]))]
+        return {"width": [TOLERANCE_TIMES * r for r in ranges], "range": ranges}
+    if all(x == seen[0] for x in seen):
+        return {"exact": True}
+    return {"varies": [seen[0]] + [x for i, x in enumerate(seen[1:]) if x not in seen[: i + 1]]}
+
+
+def measure_tolerances(run_dirs: list[str | Path], note: str = "") -> dict[str, Any]:
+    """A tolerance table from finished runs of one budget with other seeds or dispatch levels.
+
+    For every number of every item's sidecar: :data:`TOLERANCE_TIMES` x its range
+    over the runs (0 when every run gave the same number: it must then be
+    identical); for a label, ``exact`` when every run gave it, else the labels
+    seen (``varies``). The table records which runs it came from, on which CPU.
+    """
+    from thesis_lib.registry import REGISTRY
+
+    dirs = [Path(d).resolve() for d in run_dirs]
+    metas = [read_metadata(d) for d in dirs]
+    budgets = {m.get("budget") for m in metas}
+    if len(dirs) < 2 or len(budgets) != 1 or None in budgets:
+        raise ValueError(
+            f"need at least 2 finished runs of one budget, got budgets {sorted(map(str, budgets))}"
+        )
+    items: dict[str, dict[str, Any]] = {}
+    for entry in REGISTRY.values():
+        sidecars = [read_sidecar(d, entry) for d in dirs]
+        if any(s is None for s in sidecars):
+            continue
+        values = [s.get("values") or {} for s in sidecars]
+        names = sorted(set().union(*values))
+        items[entry.key] = {name: _value_tolerance([v.get(name) for v in values]) for name in names}
+    runs = [
+        {
+            "folder": d.name,
+            "seed": m.get("seed"),
+            "commit": m.get("commit"),
+            "cpu_model": m.get("cpu_model"),
+            "torch_dispatch": (m.get("cpu") or {}).get("torch_dispatch"),
+        }
+        for d, m in zip(dirs, metas)
+    ]
+    how = (
+        f"{TOLERANCE_TIMES:g} x the range of each number over {len(dirs)} {budgets.pop()}-budget "
+        "runs: " + ", ".join(f"seed {r['seed']} at {r['torch_dispatch']}" for r in runs)
+    )
+    return {"budget": metas[0]["budget"], "how": how, "note": note, "runs": runs, "items": items}
+
+
+def read_tolerances(budget: str | None) -> dict[str, Any] | None:
+    """The measured tolerance table of ``budget`` (``data/tolerances/<budget>.json``), if any."""
+    path = TOLERANCE_DIR / f"{budget}.json"
+    return json.loads(path.read_text()) if budget and path.exists() else None
+
+
+def _within_measured(
+    run: dict[str, Any], ref: dict[str, Any], table: dict[str, Any], measured: dict[str, Any]
+) -> tuple[bool, str]:
+    """Every value of ``run`` against ``ref`` under the item's measured ``table``."""
+    failures, worst, varied = [], (0.0, ""), []
+    for name in sorted(set(run) | set(ref)):
+        a, b, rule = run.get(name), ref.get(name), table.get(name)
+        if a == b:
+            continue
+        if rule is None or name not in run or name not in ref:
+            failures.append(f"{name} (no tolerance measured)")
+        elif "varies" in rule:
+            varied.append(name)
+        elif "width" in rule:
+            x, y = _leaves(a), _leaves(b)
+            if len(x) != len(y) or len(x) != len(rule["width"]):
+                failures.append(f"{name} (another shape)")
+                continue
+            for u, v, w in zip(x, y, rule["width"]):
+                gap = abs(float(u) - float(v))
+                if gap > w:
+                    failures.append(f"{name} by {gap:.4g} > ±{w:.4g}")
+                elif w > 0 and gap / w > worst[0]:
+                    worst = (gap / w, f"{name} by {gap:.4g} of ±{w:.4g}")
+        else:
+            failures.append(f"{name} (the same in every measured run)")
+    if failures:
+        return False, "outside the measured tolerance: " + "; ".join(failures)
+    parts = [f"largest: {worst[1]}"] if worst[1] else []
+    if varied:
+        parts.append("labels that vary with the seed: " + ", ".join(varied))
+    return True, "; ".join(parts + [f"tolerances: {measured.get('how', 'measured')}"])
 
 
 # --------------------------------------------------------------------------- making the reference

@@ -78,6 +78,7 @@ def collect(results_dir: Path, reference_dir: Path | None = None) -> list[ItemRe
     results = []
     run_meta = reference.read_metadata(results_dir)
     ref_meta = reference.read_metadata(reference_dir) if reference_dir is not None else {}
+    measured = reference.read_tolerances(run_meta.get("budget"))
     for entry in REGISTRY.values():
         files = [results_dir / name for name in entry.files]
         sidecar = results_dir / f"{entry.artefact}.json"
@@ -92,7 +93,9 @@ def collect(results_dir: Path, reference_dir: Path | None = None) -> list[ItemRe
         if reference_dir is not None:
             ref = reference.read_sidecar(reference_dir, entry)
             result.reference_values = (ref or {}).get("values") if ref else None
-            result.match = reference.compare(entry, results_dir, run_meta, reference_dir, ref_meta)
+            result.match = reference.compare(
+                entry, results_dir, run_meta, reference_dir, ref_meta, measured
+            )
         results.append(result)
     return results
 
