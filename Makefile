@@ -26,11 +26,16 @@ reproduce: $(STAMP)
 	@echo "== executing notebooks at budget=$(BUDGET), seed=$(SEED)$(if $(SCHEDULER), on Dask $(SCHEDULER),)"
 	$(PY) -m thesis_lib reproduce --budget $(BUDGET) --seed $(SEED)$(if $(SCHEDULER), --scheduler $(SCHEDULER),)
 
+# The suite runs on PYTEST_WORKERS processes (pytest-xdist; `auto` = one per core).
+# DISPATCH=default|avx2|avx512 runs it as a CPU of that level would (thesis_lib.cpu).
+PYTEST_WORKERS ?= auto
+DISPATCH ?=
+
 # pytest exits 5 when it collects nothing; an empty suite proves nothing, so
 # that is reported by name and fails, and every other non-zero code fails as is.
 test: $(STAMP)
-	@echo "== running the test suite (includes every notebook at the quick budget)"
-	@$(PY) -m pytest $(PYTEST_ARGS); rc=$$?; \
+	@echo "== running the test suite (includes every notebook at the quick budget)$(if $(DISPATCH), at the $(DISPATCH) dispatch level,)"
+	@$(if $(DISPATCH),$(PY) -m thesis_lib.cpu $(DISPATCH) --) $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: the suite is empty or mis-configured" >&2; fi; \
 	exit $$rc
 

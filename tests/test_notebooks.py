@@ -8,6 +8,10 @@ import pytest
 
 from thesis_lib.notebooks import NotebookFailed, discover, run_notebook, run_notebooks
 
+# The two tests that read the quick run share one xdist worker (make test uses
+# --dist loadgroup), so the four notebooks execute once, not once per worker.
+QUICK_RUN = pytest.mark.xdist_group("quick_notebook_run")
+
 
 @pytest.fixture(scope="session")
 def quick_results(tmp_path_factory):
@@ -16,6 +20,7 @@ def quick_results(tmp_path_factory):
     return root / "quick", runs
 
 
+@QUICK_RUN
 def test_every_notebook_runs_at_the_quick_budget(quick_results):
     results_dir, runs = quick_results
     assert [r.notebook for r in runs] == [p.name for p in discover()]
@@ -78,6 +83,7 @@ def test_notebook_over_its_time_limit_is_stopped(tmp_path):
         run_notebook(nb, "quick", 0, tmp_path / "out", timeout_s=20)
 
 
+@QUICK_RUN
 def test_report_lists_every_thesis_item_as_produced_with_real_figures(quick_results):
     """Issue 7: the quick run produces every registry item, and no figure is blank."""
     import numpy as np
