@@ -1,15 +1,55 @@
-"""Suite-wide order: the longest work first, so that `make test`'s workers finish together.
+"""Suite-wide settings for `make test`, which runs pytest on one xdist worker per core.
 
-The quick run of the four notebooks (tests/test_notebooks.py) is one unit of several
-minutes on one xdist worker; started last, it would leave the other worker idle.
+* One torch/OpenMP/MKL thread per worker (unless the caller set a count): two workers of
+  two threads each on two cores wait on each other's spinning threads. Every result the
+  kit claims is the same for any thread count (``tests/test_row_invariance.py``).
+* The tests marked ``long_running`` (minutes each: the quick notebook run, the exercise
+  solutions, the dispatch-level subprocesses) are collected first, so that xdist starts
+  them first and the workers finish together instead of one waiting on the last of them.
 """
 
 from __future__ import annotations
 
+import os
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, "1")
+
+
+def pytest_configure(config) -> None:
+    if os.environ.get("PYTEST_XDIST_WORKER") and os.environ["OMP_NUM_THREADS"] == "1":
+        import torch
+
+        torch.set_num_threads(1)
+
+
+def _seconds(item) -> float:
+    """The ``long_running(seconds=...)`` a test declares (measured under `make test`), or 0."""
+    mark = item.get_closest_marker("long_running")
+    if mark is None:
+        return 0.0
+    seconds = mark.kwargs.get("seconds")
+    if seconds is None and hasattr(item, "callspec") and "path" in item.callspec.params:
+        seconds = SOLUTION_SECONDS.get(item.callspec.params["path"].name)
+    return float(seconds or 60)
+
+
+SOLUTION_SECONDS = {
+    "00_environments_solutions.ipynb": 15,
+    "01_cnn_compressor_evolution_solutions.ipynb": 50,
+    "02_rnn_controller_evolution_solutions.ipynb": 110,
+    "03_rcnfq_solutions.ipynb": 170,
+}
+"""Seconds each exercise-solution notebook took under `make test` on 2 cores (2026-12-16)."""
+
 
 def pytest_collection_modifyitems(items) -> None:
-    def first(item) -> int:
-        marks = [m.args[0] for m in item.iter_markers("xdist_group") if m.args]
-        return 0 if "quick_notebook_run" in marks else 1
-
-    items.sort(key=first)  # stable: the rest keep their order
+    """Longest first; but the shortest long test second, because xdist (``--maxschedchunk
+    1``) queues each worker's second test behind its first: the first worker then runs the
+    longest test and a short one while the other takes the next two."""
+    long = sorted((i for i in items if _seconds(i) > 0), key=_seconds, reverse=True)
+    if len(long) > 2:
+        long.insert(1, long.pop())
+    rest = [i for i in items if _seconds(i) == 0]
+    items[:] = long + rest

@@ -8,21 +8,13 @@ import pytest
 
 from thesis_lib.notebooks import NotebookFailed, discover, run_notebook, run_notebooks
 
-# The two tests that read the quick run share one xdist worker (make test uses
-# --dist loadgroup), so the four notebooks execute once, not once per worker.
-QUICK_RUN = pytest.mark.xdist_group("quick_notebook_run")
 
-
-@pytest.fixture(scope="session")
-def quick_results(tmp_path_factory):
-    root = tmp_path_factory.mktemp("results")
-    runs = run_notebooks("quick", seed=0, results_root=root)
-    return root / "quick", runs
-
-
-@QUICK_RUN
-def test_every_notebook_runs_at_the_quick_budget(quick_results):
-    results_dir, runs = quick_results
+@pytest.mark.long_running(seconds=240)
+def test_every_notebook_runs_at_the_quick_budget_and_its_report_lists_every_item(tmp_path):
+    """One test, not two sharing a fixture: under xdist a session fixture runs once per
+    worker, so two tests reading it could execute the four notebooks twice."""
+    runs = run_notebooks("quick", seed=0, results_root=tmp_path)
+    results_dir = tmp_path / "quick"
     assert [r.notebook for r in runs] == [p.name for p in discover()]
     for run in runs:
         executed = json.loads((results_dir / run.notebook).read_text())
@@ -35,6 +27,8 @@ def test_every_notebook_runs_at_the_quick_budget(quick_results):
         assert not errors
     meta = json.loads((results_dir / "run_metadata.json").read_text())
     assert meta["budget"] == "quick" and set(meta["notebooks"]) == {r.notebook for r in runs}
+    assert meta["cpu"]["torch_dispatch"] and meta["cpu"]["cpu_model"]
+    _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir)
 
 
 def _text(value):
@@ -83,15 +77,13 @@ def test_notebook_over_its_time_limit_is_stopped(tmp_path):
         run_notebook(nb, "quick", 0, tmp_path / "out", timeout_s=20)
 
 
-@QUICK_RUN
-def test_report_lists_every_thesis_item_as_produced_with_real_figures(quick_results):
+def _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir):
     """Issue 7: the quick run produces every registry item, and no figure is blank."""
     import numpy as np
     from PIL import Image
 
     from thesis_lib.registry import REGISTRY
 
-    results_dir, _ = quick_results
     report = (results_dir / "REPORT.md").read_text()
     assert "MISSING" not in report, "the quick run left thesis items missing"
     assert (results_dir / "REPORT.html").exists()
@@ -109,6 +101,7 @@ def test_report_lists_every_thesis_item_as_produced_with_real_figures(quick_resu
 SOLUTIONS = sorted((discover()[0].parent / "solutions").glob("*.ipynb"))
 
 
+@pytest.mark.long_running
 @pytest.mark.parametrize("path", SOLUTIONS, ids=[p.name for p in SOLUTIONS])
 def test_exercise_solutions_run_at_the_quick_budget(path, tmp_path):
     """The worked solutions execute, and their own checks (asserts) hold."""

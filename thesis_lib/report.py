@@ -184,7 +184,7 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
         f"- seed: {meta.get('seed')}",
         (
             f"- machine: {meta.get('cpu_count')} cores, {meta.get('cpu_model')}, "
-            f"{meta.get('platform')}, Python {meta.get('python')}"
+            f"{_dispatch(meta)}, {meta.get('platform')}, Python {meta.get('python')}"
         ),
         "- packages: " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items()),
     ]
@@ -253,7 +253,8 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
     parts.append("</table><h2>Run</h2><ul>")
     parts.append(
         f"<li>machine: {esc(str(meta.get('cpu_count')))} cores, "
-        f"{esc(str(meta.get('cpu_model')))}, {esc(str(meta.get('platform')))}, "
+        f"{esc(str(meta.get('cpu_model')))}, {esc(_dispatch(meta))}, "
+        f"{esc(str(meta.get('platform')))}, "
         f"Python {esc(str(meta.get('python')))}</li>"
     )
     parts.append(
@@ -288,6 +289,15 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
             parts.append(f"<img alt='{esc(r.item.key)}' src='data:image/png;base64,{data}'>")
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
+
+
+def _dispatch(meta: dict[str, Any]) -> str:
+    """The CPU's ISA level as the run recorded it (``thesis_lib.cpu``), e.g. "torch dispatch AVX2"."""
+    cpu = meta.get("cpu") or {}
+    if not cpu:
+        return "dispatch level not recorded"
+    flags = ", ".join(cpu.get("isa_flags", [])) or "none"
+    return f"torch dispatch {cpu.get('torch_dispatch')} (ISA flags: {flags})"
 
 
 def _reference_line(meta: dict[str, Any]) -> str:
