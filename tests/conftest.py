@@ -36,10 +36,10 @@ def _seconds(item) -> float:
 
 
 SOLUTION_SECONDS = {
-    "00_environments_solutions.ipynb": 15,
-    "01_cnn_compressor_evolution_solutions.ipynb": 50,
-    "02_rnn_controller_evolution_solutions.ipynb": 110,
-    "03_rcnfq_solutions.ipynb": 170,
+    "00_environments_solutions.ipynb": 14,
+    "01_cnn_compressor_evolution_solutions.ipynb": 29,
+    "02_rnn_controller_evolution_solutions.ipynb": 65,
+    "03_rcnfq_solutions.ipynb": 87,
 }
 """Seconds each exercise-solution notebook took under `make test` on 2 cores (2026-12-16)."""
 

@@ -9,7 +9,7 @@ import pytest
 from thesis_lib.notebooks import NotebookFailed, discover, run_notebook, run_notebooks
 
 
-@pytest.mark.long_running(seconds=240)
+@pytest.mark.long_running(seconds=227)
 def test_every_notebook_runs_at_the_quick_budget_and_its_report_lists_every_item(tmp_path):
     """One test, not two sharing a fixture: under xdist a session fixture runs once per
     worker, so two tests reading it could execute the four notebooks twice."""
@@ -71,6 +71,7 @@ def test_failing_cell_stops_the_run_with_its_error_and_keeps_partial_output(tmp_
     assert "before quick 3" in printed  # parameters were injected, earlier cells kept
 
 
+@pytest.mark.long_running(seconds=21)
 def test_notebook_over_its_time_limit_is_stopped(tmp_path):
     nb = _notebook(tmp_path / "09_slow.ipynb", "import time\ntime.sleep(600)")
     with pytest.raises(NotebookFailed, match="timed out|Timeout|timeout"):

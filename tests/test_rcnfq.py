@@ -79,7 +79,6 @@ def overfit_losses(dropout: float) -> np.ndarray:
     return np.array(agent.fit(data, progress=False).train_loss)
 
 
-@pytest.mark.long_running(seconds=60)
 def test_dropout_off_overfits_while_dropout_on_does_not():
     off = overfit_losses(0.0)
     on = overfit_losses(0.25)

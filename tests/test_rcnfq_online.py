@@ -75,6 +75,7 @@ def test_a_resumed_run_ends_exactly_where_an_uninterrupted_one_ends(tmp_path):
         run_online(tiny(seed=4), tmp_path / "crashed", progress=False)
 
 
+@pytest.mark.long_running(seconds=32)
 def test_make_experience_quick_is_loadable_and_deterministic(tmp_path):
     def make(out: Path) -> dict:
         command = [sys.executable, "-m", "thesis_lib.chapter8", "make-experience"]

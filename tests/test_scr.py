@@ -179,7 +179,7 @@ def test_dist_raced_equals_the_zeromq_env_distance_for_the_same_actions(pool):
     env.close()
 
 
-@pytest.mark.long_running(seconds=45)
+@pytest.mark.long_running(seconds=21)
 def test_builtin_driver_laps_both_tracks_through_scr_as_when_run_directly(pool):
     tracks = builtin_tracks()
     lap = tracks["track_a"].length

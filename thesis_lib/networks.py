@@ -82,6 +82,11 @@ class ElmanController(nn.Module):
     input]), W_rec, b_h, W_out ([output, hidden]), b_out.
     The hidden state persists between calls until :meth:`reset`, which the race
     evaluation calls at the start of every race (as the 2016 code did).
+
+    A controller's outputs do not depend on the others held beside it: ``bmm``
+    multiplies each controller's own 3 x 3 matrices, and ``tanh`` is element-wise
+    (``tests/test_row_invariance.py`` races cars alone and in batches, at several CPU
+    dispatch levels).
     """
 
     n_inputs = 3
