@@ -122,6 +122,7 @@ def test_no_worker_left_says_so_and_the_checkpoint_keeps_the_last_full_generatio
     assert checkpoint_progress(checkpoint)[0] == 1
 
 
+@pytest.mark.invariance
 def test_the_figure_8_2_grid_on_the_cluster_has_the_local_histories(client, tmp_path):
     config = OnlineConfig(
         episodes=2,

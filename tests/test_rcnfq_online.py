@@ -180,6 +180,7 @@ def two_side_fits() -> tuple[SideFit, ...]:
     )
 
 
+@pytest.mark.invariance
 def test_one_and_two_workers_give_identical_histories(tmp_path):
     config = tiny()
     runs = [
