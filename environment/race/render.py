@@ -43,8 +43,11 @@ kernel and rounding depend on the batch size, and no fused multiply-add
 scalar code that handles a batch's last few elements. The ground's ``(N, 3) @
 (3, K)`` texel product was such a case: on an AVX2 CPU, MKL's kernel for 2 cars
 rounded one texel coordinate differently from its kernel for 4, and a lone
-car's frame differed by one pixel. ``tests/test_row_invariance.py`` checks
-whole races alone and in batches.
+car's frame differed by one pixel. The one exception is the heading's cosine
+and sine, from numpy: element-wise too, and numpy's SIMD loops compute a
+batch's last elements with the same code as the others (measured alone against
+in arrays of 1000, at numpy's AVX2 and baseline levels).
+``tests/test_row_invariance.py`` checks whole races alone and in batches.
 
 Track textures and their caches are :mod:`environment.race.textures`.
 """
