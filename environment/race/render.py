@@ -363,9 +363,12 @@ class Renderer:
         texels = self._rgb if rgb else self._luma
         ch = (3,) if rgb else ()
 
-        # Ground: texel coordinates of every pixel, (N, 1) x (1, K) terms added in one order.
-        tx = _per_car_sum((rel[:, 0], c, -sn), g.basis, self._index_dtype)
-        ty = _per_car_sum((rel[:, 1], sn, c), g.basis, self._index_dtype)
+        # Ground: texel coordinates of every pixel, (2N, 1) x (1, K) terms added in one order
+        # (x of every car, then y of every car, in one pass).
+        terms = np.stack(
+            [np.concatenate(pair) for pair in ((rel[:, 0], rel[:, 1]), (c, sn), (-sn, c))]
+        )
+        tx, ty = _per_car_sum(terms, g.basis, self._index_dtype).split(n)
         xmax, ymax, offset = self._pixel_limits(tix, g)
         tx = torch.clamp(tx, self._zero, xmax).floor_()
         ty = torch.clamp(ty, self._zero, ymax).floor_()
@@ -468,16 +471,16 @@ _WALL_LUMA = tuple(
 take its rounding from a BLAS kernel chosen by the batch size)."""
 
 
-def _per_car_sum(terms: tuple[np.ndarray, ...], basis: torch.Tensor, dtype: torch.dtype):
-    """``sum_j terms[j][:, None] * basis[j][None, :]`` as (N, K), the same bits for a car in
+def _per_car_sum(terms: np.ndarray, basis: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``sum_j terms[j][:, None] * basis[j][None, :]`` as (M, K), the same bits for a row in
     any batch: each product and each sum is one IEEE operation per element, added in the
-    order of ``terms``. A matrix product ``(N, 3) @ (3, K)`` would be shorter, but BLAS picks
-    its kernel (and so its rounding) by N, which made a lone car's frame differ by a pixel
-    from the same car's frame in a batch (seen with MKL on an AVX2 CPU)."""
-    out = None
-    for j, term in enumerate(terms):
-        part = torch.from_numpy(np.ascontiguousarray(term)).to(dtype)[:, None] * basis[j]
-        out = part if out is None else out.add_(part)
+    order of ``terms`` (J, M). A matrix product ``(M, J) @ (J, K)`` would be shorter, but BLAS
+    picks its kernel (and so its rounding) by M, which made a lone car's frame differ by a
+    pixel from the same car's frame in a batch (seen with MKL on an AVX2 CPU)."""
+    rows = torch.from_numpy(np.ascontiguousarray(terms)).to(dtype)
+    out = rows[0][:, None] * basis[0]
+    for j in range(1, len(rows)):
+        out.add_(rows[j][:, None] * basis[j])
     return out
 
 
