@@ -153,3 +153,25 @@ def test_every_invariance_holds_at_an_older_dispatch_level(level):
     tail = done.stdout[-4000:] + done.stderr[-2000:]
     assert done.returncode == 0, f"at dispatch level {level!r}:\n{tail}"
     assert " passed" in done.stdout and " failed" not in done.stdout, tail
+
+
+def test_dispatch_levels_refuse_what_this_cpu_cannot_run_and_say_why():
+    levels = runnable_levels()
+    if not levels:
+        pytest.skip("not an x86 CPU")
+    assert levels[0] == "default"
+    env = dispatch_environment(levels[-1], base={"KEPT": "1"})
+    assert env["KEPT"] == "1" and env["ATEN_CPU_CAPABILITY"] == levels[-1]
+    with pytest.raises(ValueError, match="unknown dispatch level 'sse9'"):
+        dispatch_environment("sse9")
+    for level in set(DISPATCH_LEVELS) - set(levels):
+        with pytest.raises(ValueError, match=f"cannot run the '{level}' dispatch level"):
+            dispatch_environment(level)
+    done = subprocess.run(
+        [sys.executable, "-m", "thesis_lib.cpu", "sse9", "true"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 1 and "unknown dispatch level" in done.stderr
