@@ -27,7 +27,7 @@ def test_every_notebook_runs_at_the_quick_budget_and_its_report_lists_every_item
         assert not errors
     meta = json.loads((results_dir / "run_metadata.json").read_text())
     assert meta["budget"] == "quick" and set(meta["notebooks"]) == {r.notebook for r in runs}
-    assert meta["cpu"]["torch_dispatch"] and meta["cpu"]["cpu_model"]
+    assert meta["cpu"]["torch_dispatch"] and meta["cpu_model"]
     _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir)
 
 

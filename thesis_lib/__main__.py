@@ -12,7 +12,9 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
 from thesis_lib.notebooks import BUDGETS, RESULTS_ROOT, NotebookFailed, discover, run_notebooks
 
@@ -60,9 +62,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "compare":
         return _compare(args.run, args.reference)
     if args.command == "measure-tolerances":
-        import json
-        from pathlib import Path
-
         from thesis_lib.reference import measure_tolerances
 
         table = measure_tolerances(args.runs, args.note)

@@ -25,8 +25,10 @@ AVX2 machine would (:func:`dispatch_environment`).
 
 from __future__ import annotations
 
+import json
 import os
 import platform
+import sys
 from pathlib import Path
 
 DISPATCH_LEVELS: dict[str, dict[str, str]] = {
@@ -59,27 +61,23 @@ CPU has is not emulated: the process would stop on an illegal instruction.
 _REQUIRED_FLAGS = {"default": (), "avx2": ("avx2", "fma"), "avx512": ("avx512f", "avx512bw")}
 
 
+def _cpuinfo(prefixes: tuple[str, ...]) -> str | None:
+    """The value of the first ``/proc/cpuinfo`` line starting with one of ``prefixes``."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return None
+    return next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith(prefixes)), None)
+
+
 def cpu_flags() -> set[str]:
     """The instruction-set flags of this CPU (``/proc/cpuinfo``; empty where there is none)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return set()
-    for line in text.splitlines():
-        if line.startswith(("flags", "Features")):
-            return set(line.split(":", 1)[1].split())
-    return set()
+    return set((_cpuinfo(("flags", "Features")) or "").split())
 
 
 def cpu_model() -> str:
     """The CPU's model name, e.g. ``"AMD EPYC"`` (``platform.processor()`` where unknown)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    return _cpuinfo(("model name",)) or platform.processor() or platform.machine()
 
 
 def runnable_levels() -> list[str]:
@@ -97,16 +95,18 @@ def dispatch_environment(level: str, base: dict[str, str] | None = None) -> dict
     """
     if level not in DISPATCH_LEVELS:
         raise ValueError(f"unknown dispatch level {level!r}; choose from {sorted(DISPATCH_LEVELS)}")
-    if level not in runnable_levels():
+    runnable = runnable_levels()
+    if level not in runnable:
         raise ValueError(
             f"this CPU ({cpu_model()}) cannot run the {level!r} dispatch level; "
-            f"it can run {runnable_levels() or 'none of them (not x86)'}"
+            f"it can run {runnable or 'none of them (not x86)'}"
         )
     return {**(os.environ if base is None else base), **DISPATCH_LEVELS[level]}
 
 
 def cpu_description() -> dict[str, object]:
-    """What a run records of its CPU: model, ISA flags that matter, and the dispatch in use."""
+    """What a run records of its CPU beside its model (``run_metadata.json``'s ``cpu_model``):
+    the ISA flags that matter and the dispatch in use."""
     import numpy as np
     import torch
 
@@ -116,7 +116,6 @@ def cpu_description() -> dict[str, object]:
     except ImportError:  # numpy < 2
         numpy_features = {}
     return {
-        "cpu_model": cpu_model(),
         "machine": platform.machine(),
         "isa_flags": sorted(f for f in flags if f in ("avx2", "fma", "avx512f", "amx_tile")),
         "torch_dispatch": torch.backends.cpu.get_cpu_capability(),
@@ -132,12 +131,9 @@ def cpu_description() -> dict[str, object]:
 def main(argv: list[str] | None = None) -> None:
     """``python -m thesis_lib.cpu`` prints :func:`cpu_description`;
     ``python -m thesis_lib.cpu LEVEL COMMAND...`` runs COMMAND dispatching at LEVEL."""
-    import json
-    import sys
-
     args = sys.argv[1:] if argv is None else argv
     if not args:
-        print(json.dumps(cpu_description(), indent=2))
+        print(json.dumps({"cpu_model": cpu_model(), **cpu_description()}, indent=2))
         return
     level, command = args[0], args[2:] if args[1:2] == ["--"] else args[1:]
     if not command:

@@ -159,10 +159,6 @@ def _same_file(a: Path, b: Path) -> bool:
     return a.read_bytes() == b.read_bytes()
 
 
-def _numbers(value: Any) -> list[Any]:
-    return value if isinstance(value, list) else [value]
-
-
 def _within(run: dict[str, Any], ref: dict[str, Any], tolerance: Tolerance) -> tuple[bool, str]:
     width = tolerance.width(ref)
     if width is None or set(run) != set(ref):
@@ -173,7 +169,7 @@ def _within(run: dict[str, Any], ref: dict[str, Any], tolerance: Tolerance) -> t
             if run[name] != value:
                 return False, ""
             continue
-        a, b = _numbers(run[name]), _numbers(value)
+        a, b = _leaves(run[name]), _leaves(value)
         if len(a) != len(b) or not all(isinstance(x, (int, float)) for x in a + b):
             return False, ""
         worst = max([worst] + [abs(x - y) for x, y in zip(a, b)])
@@ -222,15 +218,15 @@ def _compare_values(
     measured: dict[str, Any] | None,
 ) -> tuple[str, str]:
     run_file, ref_file = run_dir / entry.files[0], reference_dir / entry.files[0]
-    same_file = run_file.exists() and ref_file.exists() and _same_file(run_file, ref_file)
+    both = run_file.exists() and ref_file.exists()
     what = "pixels" if entry.kind == "figure" else "CSV"
     run_values, ref_values = run.get("values") or {}, ref.get("values") or {}
     if not (ref_values or run_values):
-        if not (run_file.exists() and ref_file.exists()):
+        if not both:
             return "not compared", "file missing"
-        return ("bit-identical" if same_file else "differs"), what
+        return ("bit-identical" if _same_file(run_file, ref_file) else "differs"), what
     if run_values == ref_values:
-        if same_file:
+        if both and _same_file(run_file, ref_file):
             return "bit-identical", ""
         return "within tolerance", f"every number identical, the {what} not"
     tolerance = TOLERANCES.get(entry.key)
