@@ -27,7 +27,7 @@ reproduce: $(STAMP)
 	$(PY) -m thesis_lib reproduce --budget $(BUDGET) --seed $(SEED)$(if $(SCHEDULER), --scheduler $(SCHEDULER),)
 
 # The suite runs on PYTEST_WORKERS processes (pytest-xdist; `auto` = one per core).
-# DISPATCH=default|avx2|avx512 runs it as a CPU of that level would (thesis_lib.cpu).
+# DISPATCH=default|avx2|avx512 runs it as a CPU of that level would (thesis_lib.common.cpu).
 PYTEST_WORKERS ?= auto
 DISPATCH ?=
 
@@ -35,7 +35,7 @@ DISPATCH ?=
 # that is reported by name and fails, and every other non-zero code fails as is.
 test: $(STAMP)
 	@echo "== running the test suite (includes every notebook at the quick budget)$(if $(DISPATCH), at the $(DISPATCH) dispatch level,)"
-	@$(if $(DISPATCH),$(PY) -m thesis_lib.cpu $(DISPATCH) --) $(PY) -m pytest -n $(PYTEST_WORKERS) --maxschedchunk 1 $(PYTEST_ARGS); rc=$$?; \
+	@$(if $(DISPATCH),$(PY) -m thesis_lib.common.cpu $(DISPATCH) --) $(PY) -m pytest -n $(PYTEST_WORKERS) --maxschedchunk 1 $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: the suite is empty or mis-configured" >&2; fi; \
 	exit $$rc
 

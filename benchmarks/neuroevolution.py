@@ -3,7 +3,7 @@
 Section "cnn": one generation of the Section 7.6.1 compressor run -- 100
 individuals x 40 images -- scored (a) by a Python loop that loads each
 individual into a ``CNNCompressor`` and runs one forward pass over the 40
-images, and (b) by :func:`thesis_lib.compressor.compressor_fitness`, which runs
+images, and (b) by :func:`thesis_lib.neuroevolution.compressor.compressor_fitness`, which runs
 the whole population through one stacked network, computing identical
 individuals and identical first-layer filters once. Two generations are
 measured: generation 0 (random, all different: the stacked network alone) and
@@ -17,7 +17,7 @@ controllers, each racing once on both mirror tracks -- evaluated (a) one
 controller at a time on single ``PixelRaceEnv`` episodes (the thesis's
 one-controller-per-TORCS shape, without the network hops) and (b) as ONE
 ``RaceBatch`` of 192 cars with one CNN forward per control step
-(:func:`thesis_lib.controller.evaluate_population`). Both sides race the same
+(:func:`thesis_lib.policy_search.controller.evaluate_population`). Both sides race the same
 ``--steps`` control steps (default 50, so the per-controller side finishes in
 a couple of minutes); the output also scales both times to the thesis's 500
 steps (linear: every control step costs the same) and checks the fitness agrees.
@@ -25,14 +25,14 @@ steps (linear: every control step costs the same) and checks the fitness agrees.
 Section "memo": two short Algorithm 2 runs (96 controllers, 10 generations of
 ``--steps``-step races, mutation probability / tournament 0.02/10 and 0.20/2),
 each once scoring every invalidated offspring and once with the fitness memo of
-:mod:`thesis_lib.neuroevolution` (each distinct genome raced once), interleaved:
+:mod:`thesis_lib.neuroevolution.ga` (each distinct genome raced once), interleaved:
 the controllers raced, the wall times, the speed-up and whether the two logbooks
 are identical (they must be).
 
 Section "dask" (``--scheduler local`` or ``--scheduler tcp://host:8786``): one
 thesis-scale generation of Algorithm 2 (96 controllers x 2 tracks, ``--steps``
 control steps) (a) on the in-process batched evaluator with 2 torch threads and
-(b) on a :class:`~thesis_lib.dask_evaluation.DaskEvaluator` over a LocalCluster of
+(b) on a :class:`~thesis_lib.common.dask.DaskEvaluator` over a LocalCluster of
 2 single-thread workers (or the given cluster), interleaved in the same run, best
 of ``--repeats // 3``; the ratio (b)/(a) is the cluster's overhead (goal <= 1.15x).
 Then one more generation on the cluster with a worker killed as soon as its chunk
@@ -52,15 +52,11 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from thesis_lib.compressor import (
-    N_PARAMETERS,
-    compressor_fitness,
-    discrimination_fitness,
-    images_to_tensor,
-)
+from thesis_lib.common.flat_params import vector_to_model
 from thesis_lib.data.images import synthetic_road_images, training_images
-from thesis_lib.flat_params import vector_to_model
-from thesis_lib.networks import CNNCompressor
+from thesis_lib.networks import CNNCompressor, images_to_tensor
+from thesis_lib.neuroevolution.compressor import compressor_fitness, discrimination_fitness
+from thesis_lib.neuroevolution.compressor_forward import N_PARAMETERS
 
 
 def _best_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
@@ -81,8 +77,9 @@ def _images() -> tuple[torch.Tensor, str]:
 
 def _evolved_population(images: torch.Tensor, generations: int, population_size: int) -> np.ndarray:
     """The population after ``generations`` of a real Section 7.6.1 run (mutpb 0.20, seed 0)."""
-    from thesis_lib.compressor import CompressorObjective
-    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters, neuroevolution
+    from thesis_lib.neuroevolution.compressor import CompressorObjective
+    from thesis_lib.neuroevolution.ga import neuroevolution
+    from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
 
     hp = NeuroevolutionHyperparameters(
         population_size=population_size, generations=generations, mutation_probability=0.20
@@ -150,15 +147,10 @@ def bench_cnn(repeats: int, population_size: int = 100, generations: int = 30) -
 def bench_rnn(
     repeats: int, steps: int = 50, cnn_path: str | None = None, population_size: int = 96
 ) -> dict[str, float]:
-    from thesis_lib.compressor import load_compressor
-    from thesis_lib.controller import (
-        N_PARAMETERS as RNN_PARAMETERS,
-    )
-    from thesis_lib.controller import (
-        PolicyEvaluationConfig,
-        evaluate_controller_env,
-        evaluate_population,
-    )
+    from thesis_lib.neuroevolution.compressor import load_compressor
+    from thesis_lib.policy_search.controller import N_PARAMETERS as RNN_PARAMETERS
+    from thesis_lib.policy_search.controller import PolicyEvaluationConfig, evaluate_population
+    from thesis_lib.policy_search.remote import evaluate_controller_env
 
     if cnn_path:
         cnn, source = load_compressor(cnn_path), cnn_path
@@ -208,10 +200,10 @@ def bench_dask(
     import os
     import signal
 
-    from thesis_lib.compressor import load_compressor
-    from thesis_lib.controller import N_PARAMETERS as RNN_PARAMETERS
-    from thesis_lib.controller import BatchedPolicyEvaluator, PolicyEvaluationConfig
-    from thesis_lib.dask_evaluation import DaskEvaluator, busy_worker, connect
+    from thesis_lib.common.dask import DaskEvaluator, busy_worker, connect
+    from thesis_lib.neuroevolution.compressor import load_compressor
+    from thesis_lib.policy_search.controller import N_PARAMETERS as RNN_PARAMETERS
+    from thesis_lib.policy_search.controller import BatchedPolicyEvaluator, PolicyEvaluationConfig
 
     if cnn_path:
         cnn, source = load_compressor(cnn_path), cnn_path
@@ -224,7 +216,7 @@ def bench_dask(
     rounds = max(1, repeats // 3)
     with connect(scheduler, n_workers=2) as client:
         workers = client.nthreads()
-        with DaskEvaluator.for_controllers(client, cnn, config) as on_cluster:
+        with DaskEvaluator(client, BatchedPolicyEvaluator(cnn, config)) as on_cluster:
             on_cluster(population[:4])  # warm-up on the workers (track textures, torch)
             in_process(population[:4])
             t_local = t_dask = float("inf")
@@ -264,15 +256,15 @@ def bench_dask(
 def bench_memo(
     steps: int = 50, generations: int = 10, cnn_path: str | None = None
 ) -> dict[str, float]:
-    """Algorithm 2 runs with and without the fitness memo (thesis_lib.neuroevolution):
+    """Algorithm 2 runs with and without the fitness memo (thesis_lib.neuroevolution.ga):
     the rows raced, the wall time and whether the logbooks agree."""
-    from thesis_lib.compressor import load_compressor
-    from thesis_lib.controller import (
+    from thesis_lib.neuroevolution.compressor import load_compressor
+    from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
+    from thesis_lib.policy_search.controller import (
         BatchedPolicyEvaluator,
         PolicyEvaluationConfig,
         policy_search_neuroevolution,
     )
-    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
 
     if cnn_path:
         cnn, source = load_compressor(cnn_path), cnn_path

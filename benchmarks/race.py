@@ -30,7 +30,7 @@ import torch
 
 from environment.race.env import PixelRaceEnv
 from environment.race.simulator import RaceBatch
-from thesis_lib.objective import race_fitness
+from thesis_lib.policy_search.race_objective import race_fitness
 
 
 def timed(fn, repeat: int) -> float:
@@ -98,13 +98,13 @@ def population_race_split(control_steps: int) -> dict:
     an older checkout of the kit (``--baseline``). Returns seconds per control
     step of each of :data:`PARTS` and the random population's best fitness.
     """
-    from thesis_lib.controller import (
+    from thesis_lib.networks import CNNCompressor, ElmanController
+    from thesis_lib.policy_search.controller import (
         PolicyEvaluationConfig,
         cnn_features,
         control_mapping,
         prepare_cnn,
     )
-    from thesis_lib.networks import CNNCompressor, ElmanController
 
     torch.set_num_threads(1)  # as PolicyEvaluationConfig.threads: one thread per evaluation
     config = PolicyEvaluationConfig(episode_steps=control_steps)

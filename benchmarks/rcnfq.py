@@ -7,7 +7,7 @@ does not depend on the pixel values), with N = 4500 training tuples (90 % of one
 1. the machine's floor: fp32 and bf16 GEMM rates (2048 x 2048) at the fit's thread
    count, and the floating-point work of one full-batch iteration counted from the
    network's shapes, so ``floor = FLOP / fp32 GEMM rate``;
-2. one full-batch iteration of :meth:`thesis_lib.rcnfq.FittedQ.fit` (forward and
+2. one full-batch iteration of :meth:`thesis_lib.rcnfq.fit.FittedQ.fit` (forward and
    backward on all training tuples, one RMSprop step, the validation loss), with
    the kit's :class:`~thesis_lib.dropout.FastDropout`, and the same with
    ``torch.nn.Dropout`` (the baseline), with dropout off, and in bf16 autocast;
@@ -33,10 +33,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from thesis_lib.chapter8 import budget_settings, experiment_config, side_fits
-from thesis_lib.data.experience import Episode, ExperienceSet
+from thesis_lib.data.episodes import Episode, ExperienceSet
+from thesis_lib.experiments.budgets import rcnfq_settings
+from thesis_lib.experiments.chapter8 import experiment_config, side_fits
 from thesis_lib.networks import QNetwork, preprocess_frames
-from thesis_lib.rcnfq import FitBatch, FittedQ, RCNFQHyperparameters, _FitState, pattern_set
+from thesis_lib.rcnfq.checkpoint import FitState
+from thesis_lib.rcnfq.fit import FitBatch, FittedQ, pattern_set
+from thesis_lib.rcnfq.hyperparameters import RCNFQHyperparameters
 
 
 def timed(fn, repeats: int) -> float:
@@ -91,9 +94,10 @@ def one_iteration(hp: RCNFQHyperparameters, data: ExperienceSet, dropout_class=N
                     module.__class__ = dropout_class
     batch = FitBatch.prepare(data.transitions(), hp.validation_fraction, 4, agent.device)
     targets = pattern_set(agent.q_target, batch.frames, batch.rewards, batch.next_index, hp.gamma)
-    from thesis_lib.rcnfq import FitHistory, make_optimizer
+    from thesis_lib.rcnfq.fit import make_optimizer
+    from thesis_lib.rcnfq.history import FitHistory
 
-    fit = _FitState(make_optimizer(agent.q, hp), torch.Generator().manual_seed(0), FitHistory(), {})
+    fit = FitState(make_optimizer(agent.q, hp), torch.Generator().manual_seed(0), FitHistory(), {})
 
     def run() -> None:
         agent._train_iteration(batch, targets, fit)
@@ -109,7 +113,7 @@ def notebook_schedule(full_s: float, mini_s: float, workers: int) -> float:
     k); each worker takes the next ready fit in submission order, as the pool does.
     """
     config = experiment_config("thesis")
-    fits = side_fits(config, budget_settings("thesis"))
+    fits = side_fits(config, rcnfq_settings("thesis"))
     cost = {}
     for k in range(config.n_fits()):
         hp = config.fit_hyperparameters(k)
@@ -224,7 +228,7 @@ def main() -> None:
     torch.set_num_threads(1)
     full_1 = timed(one_iteration(hp, data), args.repeats)
     mini_1 = timed(one_iteration(replace(hp, full_batch=False), data), args.repeats)
-    episodes = 4 * args.episode_seconds + budget_settings("thesis")["random_episodes"] * 15
+    episodes = 4 * args.episode_seconds + rcnfq_settings("thesis")["random_episodes"] * 15
     print(
         f"1 thread: full-batch iteration {full_1 * 1e3:.0f} ms, mini-batch {mini_1 * 1e3:.0f} ms "
         f"({full_1 / (flop / gemm_rate(torch.float32)):.2f} x the 1-thread fp32 floor)"

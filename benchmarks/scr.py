@@ -16,8 +16,8 @@ import time
 import numpy as np
 
 from environment.race.driver import PurePursuitDriver
-from environment.race.scr import ScrServer
-from environment.race.scr_sensors import pose_from_sensors
+from environment.race.scr.sensors import pose_from_sensors
+from environment.race.scr.server import ScrServer
 from environment.race.tracks import get_track
 
 

@@ -1,4 +1,4 @@
-"""The notebooks' shared start and budget labels (thesis_lib.budgets)."""
+"""The notebooks' shared start and budget labels (thesis_lib.experiments.budgets)."""
 
 import random
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_lib.budgets import scaled_down_label, start_notebook
+from thesis_lib.experiments.budgets import scaled_down_label, start_notebook
 
 
 def test_start_notebook_resolves_and_creates_the_folder_and_seeds_everything(

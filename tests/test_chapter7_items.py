@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from thesis_lib.chapter7_items import save_figure_7_3, save_figure_7_4
+from thesis_lib.results.chapter7_items import save_figure_7_3, save_figure_7_4
 
 
 def status(results, stem) -> str:
@@ -62,8 +62,8 @@ def test_figure_7_3_needs_fitness_and_feature_spread_to_grow(tmp_path):
 
 
 def test_figure_7_2_at_the_thesis_scale_reports_the_seed_spread(tmp_path):
-    from thesis_lib.chapter7_items import save_figure_7_2
-    from thesis_lib.tables import sweep_summary
+    from thesis_lib.results.chapter7_items import save_figure_7_2
+    from thesis_lib.results.tables import sweep_summary
 
     def run(best, seed):
         frame = pd.DataFrame(
@@ -91,7 +91,7 @@ def test_figure_7_2_at_the_thesis_scale_reports_the_seed_spread(tmp_path):
 
 
 def test_the_grid_tables_of_notebook_02():
-    from thesis_lib.tables import figure_7_4_comparison, grid_wall_times
+    from thesis_lib.results.tables import figure_7_4_comparison, grid_wall_times
 
     def run(best):
         frame = pd.DataFrame({"max": [100.0, 240.0, best], "mean": [50.0, 90.0, 100.0]})
@@ -117,11 +117,9 @@ def test_the_grid_tables_of_notebook_02():
 
 
 def test_notebook_02_loads_the_named_compressor_or_evolves_a_small_one(tmp_path, capsys):
-    from thesis_lib.compressor import (
-        N_PARAMETERS,
-        load_or_evolve_compressor,
-        save_compressor,
-    )
+    from thesis_lib.experiments.chapter7_cnn import load_or_evolve_compressor
+    from thesis_lib.neuroevolution.compressor import save_compressor
+    from thesis_lib.neuroevolution.compressor_forward import N_PARAMETERS
 
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_or_evolve_compressor(tmp_path / "missing.pt", tmp_path)

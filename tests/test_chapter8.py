@@ -1,19 +1,18 @@
-"""Chapter 8's plan and verdict rules (thesis_lib.chapter8), on constructed histories."""
+"""Chapter 8's plan and verdict rules (thesis_lib.experiments.chapter8), on constructed histories."""
 
 import numpy as np
 import pytest
 
-from thesis_lib.chapter8 import (
+from thesis_lib.experiments.budgets import rcnfq_settings, scaled_down_label
+from thesis_lib.experiments.chapter8 import (
     beats_random,
-    budget_settings,
     experiment_config,
     overfitting_pattern,
-    side_fit_iterations,
     side_fits,
     sweep_name,
     with_dropout_name,
 )
-from thesis_lib.rcnfq import FitHistory
+from thesis_lib.rcnfq.history import FitHistory
 
 
 def history(train, validation) -> FitHistory:
@@ -54,10 +53,10 @@ def test_the_last_episode_must_beat_every_random_episode_not_just_episode_1():
 
 def test_the_thesis_plan_is_16600_iterations_and_runs_the_figure_8_7_twin_once():
     config = experiment_config("thesis")
-    fits = side_fits(config, budget_settings("thesis"))
+    fits = side_fits(config, rcnfq_settings("thesis"))
     loop = sum(config.fit_hyperparameters(k).iterations for k in range(config.n_fits()))
     assert loop == 1000 + 1650 + 1650
-    assert side_fit_iterations(fits) == 8 * 1000 + 2 * 1650 + 1000
+    assert sum(f.hyperparameters.iterations for f in fits.values()) == 8 * 1000 + 2 * 1650 + 1000
     # at the thesis budget the dropout-on twin of Figure 8.7 is the sweep's η = 2.5e-4 mini fit
     assert "with_dropout" not in fits and with_dropout_name(fits) == sweep_name(2.5e-4, False)
     twin = fits[with_dropout_name(fits)].hyperparameters
@@ -74,14 +73,14 @@ def test_the_thesis_plan_is_16600_iterations_and_runs_the_figure_8_7_twin_once()
 
 
 def test_the_quick_plan_runs_its_own_dropout_twin():
-    fits = side_fits(experiment_config("quick"), budget_settings("quick"))
+    fits = side_fits(experiment_config("quick"), rcnfq_settings("quick"))
     assert with_dropout_name(fits) == "with_dropout"
     assert fits["with_dropout"].hyperparameters.iterations == 150
     assert all(f.max_steps == 150 for n, f in fits.items() if n.startswith("sweep"))
 
 
 def test_variant_config_sets_loop_and_fit_settings_and_refuses_unknown_names():
-    from thesis_lib.chapter8 import experiment_config, variant_config, variant_name
+    from thesis_lib.experiments.chapter8 import experiment_config, variant_config, variant_name
 
     base = experiment_config("quick", 0)
     changed = variant_config(base, replay="accumulate", wiring="published")
@@ -103,8 +102,8 @@ def test_variant_config_sets_loop_and_fit_settings_and_refuses_unknown_names():
 
 
 def test_scaled_down_label_of_chapter_8():
-    from thesis_lib.chapter8 import scaled_down_label
-
-    assert scaled_down_label("thesis", 1.0) is None
-    assert scaled_down_label("thesis", 0.1) == "Scaled-down run (iteration_scale 0.1)"
-    assert scaled_down_label("quick", 0.02) == scaled_down_label("quick", 1.0) == "Quick run"
+    assert scaled_down_label("thesis", iteration_scale=1.0) is None
+    assert (
+        scaled_down_label("thesis", iteration_scale=0.1) == "Scaled-down run (iteration_scale 0.1)"
+    )
+    assert scaled_down_label("quick", iteration_scale=0.02) == "Quick run"

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from thesis_lib.chapter8_items import save_batch_modes, save_figure_8_7, save_rewards
-from thesis_lib.rcnfq import FitHistory
+from thesis_lib.rcnfq.history import FitHistory
+from thesis_lib.results.chapter8_items import save_batch_modes, save_figure_8_7, save_rewards
 
 
 def history(validation, train=None, iterations=None) -> FitHistory:

@@ -6,7 +6,7 @@ import warnings
 import numpy as np
 import pytest
 
-from thesis_lib.checks import (
+from thesis_lib.course.checks import (
     check_bellman_targets,
     check_best_copies,
     check_control_change,
@@ -101,7 +101,7 @@ def test_best_copies_agree_with_deap_tournaments():
 
     from deap import creator, tools
 
-    import thesis_lib.neuroevolution  # noqa: F401  (creates the DEAP classes)
+    import thesis_lib.neuroevolution.ga  # noqa: F401  (creates the DEAP classes)
 
     individual = creator.NeuroevolutionIndividual
     population = [individual([float(k)]) for k in range(32)]
@@ -224,7 +224,7 @@ def test_new_checks_report_a_student_bug_instead_of_raising(capsys):
 
 
 def test_elman_step_gaps_are_zero_for_the_right_step_and_not_for_a_wrong_one():
-    from thesis_lib.checks import elman_step_gaps
+    from thesis_lib.course.checks import elman_step_gaps
 
     genes = np.random.default_rng(2).uniform(-1.5, 1.5, 33)
     features = np.random.default_rng(3).uniform(0, 1, (8, 3))

@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parent.parent
 DEVELOPERS_FOLDER = "../" + "shared"
 """The developers' notes beside a clone; spelled in two parts so this file cites nothing."""
 GENERATED = {"REPORT.md"}
-"""Documents the kit writes when it runs (``thesis_lib.report``)."""
+"""Documents the kit writes when it runs (``thesis_lib.kit.report``)."""
 
 _SUFFIXES = "md|py|ipynb|toml|json|csv|npz|txt|png|gif|html|yaml|yml|cfg|zip"
 _PATH = re.compile(rf"(?<![\w/.<>-])((?:\.\./|[\w.-]+/)*[\w.-]*[\w-]\.(?:{_SUFFIXES}))(?![\w/])")
@@ -86,4 +86,4 @@ def test_the_check_finds_a_missing_document():
     assert _PATH.search(f"see {missing}, section 2").group(1) == missing
     assert _DIR_PATH.search("in `thesis_lib/nowhere.py`").group(1) == "thesis_lib/nowhere.py"
     assert not _exists("thesis_lib/nowhere.py", REPO / "README.md")
-    assert _exists("thesis_lib/rcnfq.py", REPO / "README.md")
+    assert _exists("thesis_lib/rcnfq/fit.py", REPO / "README.md")

@@ -6,19 +6,16 @@ import pytest
 import torch
 from scipy.spatial.distance import pdist
 
-from thesis_lib.compressor import (
-    N_PARAMETERS,
+from thesis_lib.common.flat_params import model_to_vector, vector_to_model
+from thesis_lib.data.images import synthetic_road_images as road_images
+from thesis_lib.networks import CNNCompressor, images_to_tensor
+from thesis_lib.neuroevolution.compressor import (
     CompressorObjective,
-    batched_features,
     compressor_fitness,
     discrimination_fitness,
-    images_to_tensor,
     single_features,
-    single_fitness,
 )
-from thesis_lib.data.images import synthetic_road_images as road_images
-from thesis_lib.flat_params import model_to_vector, vector_to_model
-from thesis_lib.networks import CNNCompressor
+from thesis_lib.neuroevolution.compressor_forward import N_PARAMETERS, population_features
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +29,7 @@ def test_parameter_count_matches_table_7_1():
 
 def test_batched_features_equal_the_per_individual_network(images):
     population = np.random.default_rng(1).uniform(-1.5, 1.5, (7, N_PARAMETERS))
-    batched = batched_features(population, images)
+    batched = population_features(population, images)
     assert batched.shape == (7, 10, 3)
     # float32 sums of up to 40 terms in another order than conv2d's: about 1e-5 apart
     for k, vector in enumerate(population):
@@ -45,7 +42,7 @@ def test_batched_features_equal_the_per_individual_network(images):
     vector = model_to_vector(model)
     with torch.no_grad():
         expected = model(images)
-    torch.testing.assert_close(batched_features(vector[None], images)[0], expected)
+    torch.testing.assert_close(population_features(vector[None], images)[0], expected)
 
 
 def test_shared_individuals_and_filters_are_computed_once_with_the_same_result(images):
@@ -58,7 +55,7 @@ def test_shared_individuals_and_filters_are_computed_once_with_the_same_result(i
     shared[1, :20] = shared[0, :20]  # filters 0-4 of individual 1 copied from individual 0
     shared[2, 40:50] = shared[3, 40:50]  # the first layer's biases copied
     population = np.concatenate([shared, shared[[0, 2]], base[[1]]])  # whole copies too
-    batched = batched_features(population, images)
+    batched = population_features(population, images)
     for k, vector in enumerate(population):
         torch.testing.assert_close(
             batched[k], single_features(vector, images), rtol=1e-4, atol=1e-4
@@ -67,7 +64,7 @@ def test_shared_individuals_and_filters_are_computed_once_with_the_same_result(i
     torch.testing.assert_close(batched[5], batched[2], rtol=0, atol=0)
     # the order of the population does not matter either
     order = rng.permutation(len(population))
-    torch.testing.assert_close(batched_features(population[order], images), batched[order])
+    torch.testing.assert_close(population_features(population[order], images), batched[order])
 
 
 def test_chunking_does_not_change_the_result(images):
@@ -87,12 +84,11 @@ def _scipy_fitness(features: np.ndarray) -> float:
 def test_objective_matches_scipy_pdist(images):
     population = np.random.default_rng(3).uniform(-1.5, 1.5, (6, N_PARAMETERS))
     fitness = compressor_fitness(population, images)
-    features = batched_features(population, images).double().numpy()
+    features = population_features(population, images).double().numpy()
     expected = [_scipy_fitness(f) for f in features]
     np.testing.assert_allclose(fitness, expected, rtol=1e-6)
-    assert single_fitness(population[0], images) == pytest.approx(
-        expected[0], rel=1e-4
-    )  # float32 sums
+    one = float(discrimination_fitness(single_features(population[0], images))[0])
+    assert one == pytest.approx(expected[0], rel=1e-4)  # float32 sums
     # bounded: each normalised non-negative pair is at most sqrt(2) apart
     assert np.all((fitness >= 0) & (fitness <= 2 * np.sqrt(2)))
 
@@ -143,7 +139,7 @@ def test_objective_class_accepts_uint8_and_gives_unit_features():
 
 
 def test_saved_compressor_loads_back_with_the_same_features(tmp_path, images):
-    from thesis_lib.compressor import BEST_CNN_FILE, load_compressor, save_compressor
+    from thesis_lib.neuroevolution.compressor import BEST_CNN_FILE, load_compressor, save_compressor
 
     vector = np.random.default_rng(6).uniform(-1.5, 1.5, N_PARAMETERS)
     path = save_compressor(vector, tmp_path / BEST_CNN_FILE)
@@ -156,8 +152,9 @@ def test_saved_compressor_loads_back_with_the_same_features(tmp_path, images):
 
 
 def test_mutation_sweep_gives_one_seeded_run_per_probability(tmp_path):
-    from thesis_lib.compressor import run_mutation_sweep, sub_seed
-    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
+    from thesis_lib.common.seeding import sub_seed
+    from thesis_lib.experiments.chapter7_cnn import run_mutation_sweep
+    from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
 
     hp = NeuroevolutionHyperparameters(population_size=6, tournament_size=2, generations=2)
     raw = road_images(4, seed=7)
@@ -175,7 +172,7 @@ def test_mutation_sweep_gives_one_seeded_run_per_probability(tmp_path):
 
 
 def test_fitness_ceiling_is_exact_for_three_images_and_near_one_for_forty():
-    from thesis_lib.compressor import fitness_ceiling, fitness_ceiling_restarts
+    from thesis_lib.neuroevolution.compressor import fitness_ceiling, fitness_ceiling_restarts
 
     # three images can sit on the three corners of the positive octant: 2 sqrt(2)
     assert fitness_ceiling(3, restarts=1, steps=400) == pytest.approx(2 * np.sqrt(2), abs=1e-3)
@@ -188,8 +185,8 @@ def test_fitness_ceiling_is_exact_for_three_images_and_near_one_for_forty():
 def test_without_the_last_relu_features_match_the_network_without_relu_4(images):
     """The hypothesis-check variant drops exactly ReLU 4 of Table 7.1, nothing else."""
     population = np.random.default_rng(3).uniform(-1.5, 1.5, (4, N_PARAMETERS))
-    variant = batched_features(population, images, final_relu=False)
-    published = batched_features(population, images)
+    variant = population_features(population, images, final_relu=False)
+    published = population_features(population, images)
     assert (variant < 0).any() and (published >= 0).all()
     for k, vector in enumerate(population):
         model = CNNCompressor()
@@ -214,7 +211,7 @@ def test_a_score_function_replaces_the_section_7_2_objective(images):
     same = CompressorObjective(images, score=mean_plus_min)(population)
     assert np.allclose(same, CompressorObjective(images)(population))
     assert seen == [(images.shape[0], 3)] * 3  # once per individual, raw (n_images, 3)
-    raw = batched_features(population, images).double().numpy()
+    raw = population_features(population, images).double().numpy()
     norms = CompressorObjective(images, score=lambda f: np.linalg.norm(f))(population)
     assert np.allclose(norms, np.linalg.norm(raw, axis=(1, 2)))  # not normalised
     with pytest.raises(TypeError, match="score must be a function"):
@@ -222,8 +219,8 @@ def test_a_score_function_replaces_the_section_7_2_objective(images):
 
 
 def test_run_variant_takes_hyperparameters_and_objective_settings_by_name(images):
-    from thesis_lib.compressor import run_variant
-    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
+    from thesis_lib.experiments.chapter7_cnn import run_variant
+    from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
 
     hp = NeuroevolutionHyperparameters(population_size=6, tournament_size=2, generations=1)
     run = run_variant(images, hp, elitism=1, init_scheme="gaussian")
@@ -251,8 +248,8 @@ def test_separation_describes_how_an_individual_spreads_the_images(images):
 
 
 def test_seeded_sweeps_are_the_single_seed_sweeps_side_by_side(tmp_path):
-    from thesis_lib.compressor import run_mutation_sweep, run_seeded_sweeps
-    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
+    from thesis_lib.experiments.chapter7_cnn import run_mutation_sweep, run_seeded_sweeps
+    from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
 
     hp = NeuroevolutionHyperparameters(population_size=6, tournament_size=2, generations=2)
     raw = road_images(4, seed=7)
@@ -266,8 +263,9 @@ def test_seeded_sweeps_are_the_single_seed_sweeps_side_by_side(tmp_path):
 def test_save_best_compressor_saves_the_fittest_run_and_where_it_came_from(tmp_path, images):
     import json
 
-    from thesis_lib.compressor import load_compressor, run_variant, save_best_compressor
-    from thesis_lib.neuroevolution import NeuroevolutionHyperparameters
+    from thesis_lib.experiments.chapter7_cnn import run_variant, save_best_compressor
+    from thesis_lib.neuroevolution.compressor import load_compressor
+    from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
 
     hp = NeuroevolutionHyperparameters(population_size=6, tournament_size=2, generations=1)
     runs = {0.1: run_variant(images, hp, seed=1), 0.5: run_variant(images, hp, seed=2)}

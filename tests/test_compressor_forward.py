@@ -1,12 +1,13 @@
-"""The compressor's fast forward (thesis_lib.compressor_forward): same features as the
+"""The compressor's fast forward (thesis_lib.neuroevolution.compressor_forward): same features as the
 plain CNNCompressor, and bit-identical per frame whatever batch the frame is in."""
 
 import numpy as np
 import pytest
 import torch
 
-from thesis_lib.compressor import images_to_tensor
-from thesis_lib.compressor_forward import (
+from thesis_lib.common.flat_params import model_to_vector, vector_to_model
+from thesis_lib.networks import CNNCompressor, images_to_tensor
+from thesis_lib.neuroevolution.compressor_forward import (
     BLOCKS,
     N_PARAMETERS,
     POLICY_CHUNK,
@@ -15,8 +16,6 @@ from thesis_lib.compressor_forward import (
     network_layers,
     population_features,
 )
-from thesis_lib.flat_params import model_to_vector, vector_to_model
-from thesis_lib.networks import CNNCompressor
 
 
 @pytest.fixture(scope="module")

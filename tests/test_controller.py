@@ -9,23 +9,22 @@ import numpy as np
 import pytest
 import torch
 
-from environment.race.server import RaceServerPool
-from thesis_lib.controller import (
+from environment.race.zeromq.server import RaceServerPool
+from thesis_lib.networks import CNNCompressor
+from thesis_lib.neuroevolution.ga import initial_population
+from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
+from thesis_lib.policy_search.controller import (
     N_PARAMETERS,
     BatchedPolicyEvaluator,
     PolicyEvaluationConfig,
-    RemotePolicyEvaluator,
     builtin_driver_fitness,
     control_mapping,
-    evaluate_controller_env,
     evaluate_population,
     evaluate_single,
     policy_search_neuroevolution,
-    random_search,
 )
-from thesis_lib.networks import CNNCompressor
-from thesis_lib.neuroevolution import NeuroevolutionHyperparameters, initial_population
-from thesis_lib.objective import race_fitness
+from thesis_lib.policy_search.race_objective import race_fitness
+from thesis_lib.policy_search.remote import evaluate_controller_env
 
 SHORT = PolicyEvaluationConfig(episode_steps=12)
 
@@ -80,10 +79,8 @@ def test_fitness_is_the_minimum_over_the_two_tracks(cnn, controllers):
 
 def test_remote_server_evaluation_equals_batched(cnn, controllers):
     with RaceServerPool(1, episode_steps=SHORT.episode_steps) as pool:
-        remote = RemotePolicyEvaluator(pool.clients(timeout=10.0), cnn, SHORT)
-        fitness = remote(controllers[:2])
-        with pytest.raises(ValueError, match="speed_limit_kmh"):
-            RemotePolicyEvaluator(pool.clients(), cnn, SHORT.replace(speed_limit_kmh=None))
+        (client,) = pool.clients(timeout=10.0)
+        fitness = [evaluate_controller_env(w, cnn, SHORT, env=client) for w in controllers[:2]]
     batched = evaluate_population(controllers[:2], cnn, SHORT).fitness
     np.testing.assert_array_equal(fitness, batched)
 
@@ -97,7 +94,8 @@ def test_ga_with_elitism_is_monotone_and_beats_random_search(cnn):
     best = result.logbook_frame()["max"].to_numpy()
     assert np.all(np.diff(best) >= 0)
     evaluations = int(result.logbook_frame()["nevals"].sum())
-    _, random_best = random_search(cnn, evaluations, config, seed=99)
+    drawn = np.random.default_rng(99).uniform(-1.5, 1.5, (evaluations, N_PARAMETERS))
+    random_best = evaluate_population(drawn, cnn, config).fitness.max()  # random search
     assert result.best_fitness > random_best
     again = evaluate_population(result.best_individual, cnn, config).fitness[0]
     assert again == pytest.approx(result.best_fitness, abs=1e-9)
@@ -171,7 +169,7 @@ def test_controller_figures(cnn, controllers):
     import matplotlib.pyplot as plt
     import pandas as pd
 
-    from thesis_lib.plots.controller import (
+    from thesis_lib.results.plots.controller import (
         control_signals,
         controller_paths,
         drive_animation,
@@ -197,8 +195,8 @@ def test_controller_figures(cnn, controllers):
 
 
 def test_fast_cnn_forward_gives_the_networks_features():
-    from thesis_lib.compressor import images_to_tensor
-    from thesis_lib.controller import cnn_features, prepare_cnn
+    from thesis_lib.networks import images_to_tensor
+    from thesis_lib.policy_search.controller import cnn_features, prepare_cnn
 
     torch.manual_seed(8)
     model = CNNCompressor()
@@ -218,7 +216,7 @@ def test_fast_cnn_forward_gives_the_networks_features():
 
 def test_grid_checkpoints_are_tied_to_the_cnn_they_were_made_with(cnn, tmp_path):
     """Re-running notebook 01 gives another CNN; its RNN runs must not resume the old ones."""
-    from thesis_lib.controller import run_configuration_grid
+    from thesis_lib.experiments.chapter7_rnn import run_configuration_grid
 
     config = PolicyEvaluationConfig(episode_steps=6)
     hp = NeuroevolutionHyperparameters.rnn_thesis(0.2, 2, population_size=4, generations=1)
@@ -237,7 +235,7 @@ def test_grid_in_worker_processes_equals_the_sequential_grid(cnn, tmp_path):
     """workers=2 runs two configurations side by side; every run is the same computation."""
     from dataclasses import replace
 
-    from thesis_lib.controller import evaluation_fingerprint, run_configuration_grid
+    from thesis_lib.experiments.chapter7_rnn import evaluation_fingerprint, run_configuration_grid
 
     config = PolicyEvaluationConfig(episode_steps=6)
     hp = NeuroevolutionHyperparameters.rnn_thesis(0.2, 2, population_size=4, generations=2)
@@ -316,7 +314,7 @@ def test_a_failed_or_killed_grid_worker_is_reported_and_the_other_run_stopped(cn
     import time
     from concurrent.futures.process import BrokenProcessPool
 
-    from thesis_lib.controller import evaluation_fingerprint, run_configuration_grid
+    from thesis_lib.experiments.chapter7_rnn import evaluation_fingerprint, run_configuration_grid
 
     config = PolicyEvaluationConfig(episode_steps=20)
     hp = NeuroevolutionHyperparameters.rnn_thesis(0.2, 2, population_size=4, generations=10_000)
@@ -362,7 +360,7 @@ def test_a_failed_or_killed_grid_worker_is_reported_and_the_other_run_stopped(cn
 
 def test_variant_settings_reach_the_ga_the_evaluation_and_the_car():
     from environment.race.simulator import CarParams
-    from thesis_lib.controller import variant_settings
+    from thesis_lib.experiments.chapter7_rnn import variant_settings
 
     hp = NeuroevolutionHyperparameters(population_size=4, tournament_size=2, generations=1)
     new_hp, config = variant_settings(
@@ -379,7 +377,7 @@ def test_variant_settings_reach_the_ga_the_evaluation_and_the_car():
 
 
 def test_run_variant_runs_algorithm_2_with_the_change(cnn):
-    from thesis_lib.controller import run_variant
+    from thesis_lib.experiments.chapter7_rnn import run_variant
 
     hp = NeuroevolutionHyperparameters(population_size=4, tournament_size=2, generations=1)
     run = run_variant(cnn, hp, SHORT, elitism=1, episode_steps=6)
@@ -388,7 +386,7 @@ def test_run_variant_runs_algorithm_2_with_the_change(cnn):
 
 
 def test_a_replay_reports_its_check_the_driver_ratio_and_the_asphalt():
-    from thesis_lib.controller import ControllerRun
+    from thesis_lib.policy_search.controller import ControllerRun
 
     terms = {
         t: {"distance": 250.0, "collisions": 0.0, "ever_off_track": off}
@@ -415,8 +413,8 @@ def test_a_replay_reports_its_check_the_driver_ratio_and_the_asphalt():
 
 
 def test_evolution_settings_follow_the_budgets_and_section_7_6_2():
-    from thesis_lib.budgets import RNN_EVOLUTION
-    from thesis_lib.controller import evolution_settings
+    from thesis_lib.experiments.budgets import RNN_EVOLUTION
+    from thesis_lib.experiments.chapter7_rnn import evolution_settings
 
     hp, config = evolution_settings("quick")
     quick = RNN_EVOLUTION["quick"]
@@ -438,7 +436,7 @@ def test_config_description_names_the_races():
 def test_save_best_controller_saves_the_fittest_configuration(cnn, tmp_path):
     import json
 
-    from thesis_lib.controller import run_variant, save_best_controller
+    from thesis_lib.experiments.chapter7_rnn import run_variant, save_best_controller
 
     hp = NeuroevolutionHyperparameters(population_size=4, tournament_size=2, generations=1)
     runs = {(0.02, 2): run_variant(cnn, hp, SHORT, seed=1), (0.2, 2): run_variant(cnn, hp, SHORT)}

@@ -1,4 +1,4 @@
-"""Fitness and independent runs on Dask (thesis_lib.dask_evaluation), on a LocalCluster of
+"""Fitness and independent runs on Dask (thesis_lib.common.dask), on a LocalCluster of
 2 single-thread worker processes bound to 127.0.0.1; every result is compared with the
 in-process one, bit for bit."""
 
@@ -12,20 +12,19 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_lib.chapter8 import budget_settings, side_fits, sweep_name
-from thesis_lib.compressor import N_PARAMETERS as CNN_PARAMETERS
-from thesis_lib.compressor import CompressorObjective
-from thesis_lib.controller import N_PARAMETERS as RNN_PARAMETERS
-from thesis_lib.controller import BatchedPolicyEvaluator, PolicyEvaluationConfig
-from thesis_lib.dask_evaluation import DaskEvaluator, NoWorkersError, busy_worker, connect
+from thesis_lib.common.dask import DaskEvaluator, NoWorkersError, busy_worker, connect
 from thesis_lib.data.images import training_images
+from thesis_lib.experiments.budgets import rcnfq_settings
+from thesis_lib.experiments.chapter8 import side_fits, sweep_name
 from thesis_lib.networks import CNNCompressor
-from thesis_lib.neuroevolution import (
-    NeuroevolutionHyperparameters,
-    checkpoint_progress,
-    neuroevolution,
-)
-from thesis_lib.rcnfq_online import OnlineConfig, run_online
+from thesis_lib.neuroevolution.checkpoints import checkpoint_progress
+from thesis_lib.neuroevolution.compressor import CompressorObjective
+from thesis_lib.neuroevolution.compressor_forward import N_PARAMETERS as CNN_PARAMETERS
+from thesis_lib.neuroevolution.ga import neuroevolution
+from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
+from thesis_lib.policy_search.controller import N_PARAMETERS as RNN_PARAMETERS
+from thesis_lib.policy_search.controller import BatchedPolicyEvaluator, PolicyEvaluationConfig
+from thesis_lib.rcnfq.online import OnlineConfig, run_online
 
 pytestmark = pytest.mark.dask
 
@@ -58,7 +57,9 @@ def test_a_cnn_generation_has_the_in_process_fitness_for_any_chunking(client):
     population[7] = population[2]  # a duplicate, as in an evolved population
     expected = CompressorObjective(images)(population)
     for chunks in (1, 3):
-        with DaskEvaluator.for_compressor(client, images, chunks_per_worker=chunks) as evaluator:
+        with DaskEvaluator(
+            client, CompressorObjective(images), chunks_per_worker=chunks
+        ) as evaluator:
             assert len(evaluator.chunks(len(population))) == 2 * chunks
             assert np.array_equal(evaluator(population), expected)
 
@@ -69,7 +70,9 @@ def test_an_rnn_generation_of_short_races_has_the_in_process_fitness(client):
     population = rnn_population(7)
     expected = BatchedPolicyEvaluator(cnn(), config)(population)
     assert np.unique(expected).size > 3  # the races differ, so the order is checked
-    with DaskEvaluator.for_controllers(client, cnn(), config, chunks_per_worker=2) as evaluator:
+    with DaskEvaluator(
+        client, BatchedPolicyEvaluator(cnn(), config), chunks_per_worker=2
+    ) as evaluator:
         assert np.array_equal(evaluator(population), expected)
         # and a whole GA run on it is the in-process run (DEAP's draws are the run's own)
         hp = NeuroevolutionHyperparameters.rnn_thesis(
@@ -85,7 +88,9 @@ def test_killing_a_worker_during_a_generation_gives_the_same_fitness(client):
     config = PolicyEvaluationConfig(episode_steps=60)
     population = rnn_population(8, seed=2)
     expected = BatchedPolicyEvaluator(cnn(), config)(population)
-    with DaskEvaluator.for_controllers(client, cnn(), config, chunks_per_worker=2) as evaluator:
+    with DaskEvaluator(
+        client, BatchedPolicyEvaluator(cnn(), config), chunks_per_worker=2
+    ) as evaluator:
         futures = evaluator.submit(population)
         victim = busy_worker(client, futures)
         pid = client.run(os.getpid, workers=[victim])[victim]
@@ -104,7 +109,7 @@ def test_no_worker_left_says_so_and_the_checkpoint_keeps_the_last_full_generatio
     )
     checkpoint = tmp_path / "run.npz"
     with connect("local", n_workers=1) as lonely:
-        evaluator = DaskEvaluator.for_compressor(lonely, images, no_workers_grace_s=1.0)
+        evaluator = DaskEvaluator(lonely, CompressorObjective(images), no_workers_grace_s=1.0)
         neuroevolution(CNN_PARAMETERS, evaluator, hp, checkpoint_path=checkpoint, progress=False)
         lonely.cluster.scale(0)
         deadline = time.monotonic() + 30
@@ -133,7 +138,7 @@ def test_the_figure_8_2_grid_on_the_cluster_has_the_local_histories(client, tmp_
         torch_threads=1,
         fit_after_last=True,
     )
-    settings = {**budget_settings("quick"), "sweep_iterations": 2, "sweep_every": 1}
+    settings = {**rcnfq_settings("quick"), "sweep_iterations": 2, "sweep_every": 1}
     grid = tuple(fit for name, fit in side_fits(config, settings).items() if "sweep_lr" in name)
     assert len(grid) == 8  # Table 8.3's four learning rates, full and mini batch
     local = run_online(config, tmp_path / "local", side_fits=grid, progress=False)
@@ -147,8 +152,8 @@ def test_the_figure_8_2_grid_on_the_cluster_has_the_local_histories(client, tmp_
 
 
 def test_the_sweeps_of_notebooks_01_and_02_on_the_cluster_have_the_local_results(client, tmp_path):
-    from thesis_lib.compressor import run_mutation_sweep
-    from thesis_lib.controller import run_configuration_grid
+    from thesis_lib.experiments.chapter7_cnn import run_mutation_sweep
+    from thesis_lib.experiments.chapter7_rnn import run_configuration_grid
 
     images = training_images()
     hp = NeuroevolutionHyperparameters.cnn_thesis(population_size=6, tournament_size=2)
@@ -173,7 +178,7 @@ def test_the_sweeps_of_notebooks_01_and_02_on_the_cluster_have_the_local_results
 
 
 def test_make_reproduce_passes_the_scheduler_to_notebooks_01_to_03_only():
-    from thesis_lib.notebooks import discover, takes_parameter
+    from thesis_lib.kit.notebooks import discover, takes_parameter
 
     assert {n.name[:2]: takes_parameter(n, "scheduler") for n in discover()} == {
         "00": False,

@@ -4,7 +4,7 @@ budget, repeats itself with the same seed, and refuses bad settings."""
 import numpy as np
 import pytest
 
-from thesis_lib.evolution_strategy import SHRINK, one_plus_lambda
+from thesis_lib.course.evolution_strategy import SHRINK, one_plus_lambda
 
 TOP = np.array([1.0, -2.0, 0.5, 3.0])
 
@@ -55,7 +55,7 @@ def test_bad_settings_and_objectives_raise_clear_errors():
 def test_cma_es_says_so_and_returns_none_without_cma(monkeypatch, capsys):
     import sys
 
-    from thesis_lib.evolution_strategy import cma_es
+    from thesis_lib.course.evolution_strategy import cma_es
 
     monkeypatch.setitem(sys.modules, "cma", None)  # import cma now raises ImportError
     assert cma_es(hill, np.zeros(4), 0.5, population_size=8, evaluations=80) is None
@@ -64,7 +64,7 @@ def test_cma_es_says_so_and_returns_none_without_cma(monkeypatch, capsys):
 
 def test_cma_es_climbs_the_hill_within_its_budget_and_stops_at_the_target():
     pytest.importorskip("cma")
-    from thesis_lib.evolution_strategy import cma_es
+    from thesis_lib.course.evolution_strategy import cma_es
 
     result = cma_es(hill, np.zeros(4), 1.0, population_size=8, evaluations=1600, seed=1)
     assert np.allclose(result.best, TOP, atol=0.05)

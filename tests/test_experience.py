@@ -7,17 +7,14 @@ import zipfile
 import numpy as np
 import pytest
 
-from thesis_lib.data.experience import (
-    Episode,
-    ExperienceFormatError,
-    ExperienceSet,
+from thesis_lib.data.episodes import Episode, ExperienceFormatError, ExperienceSet
+from thesis_lib.data.kit_format import load_experience, write_experience
+from thesis_lib.data.layout_2016 import (
     decode_pixels,
     detect_pixel_scaling,
     encode_pixels,
     load_2016_layout,
-    load_experience,
     write_2016_layout,
-    write_experience,
 )
 
 

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from thesis_lib.data import training_images
-from thesis_lib.data.images import synthetic_road_images, track_labels
+from thesis_lib.data.images import synthetic_road_images, track_labels, training_images
 
 
 def write_set(folder, n=40, size=(64, 64), mode="L"):
@@ -90,7 +89,7 @@ def test_stand_ins_replace_only_the_missing_default_set(tmp_path, monkeypatch, c
     loaded, loaded_names, source = training_images_or_stand_ins(tmp_path / "set")
     assert source == str(tmp_path / "set") and loaded_names == sorted(names)
     np.testing.assert_array_equal(loaded, images[np.argsort(names)])
-    monkeypatch.setattr(module, "DEFAULT_FOLDER", tmp_path / "nowhere")
+    monkeypatch.setattr(module, "TRAINING_IMAGES_DIR", tmp_path / "nowhere")
     stand_ins, stand_in_names, source = training_images_or_stand_ins(seed=4)
     np.testing.assert_array_equal(stand_ins, synthetic_road_images(40, seed=4))
     assert stand_in_names[0] == "track_a_00.png" and stand_in_names[-1] == "track_b_19.png"

@@ -4,15 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_lib.flat_params import model_to_vector, vector_to_model
+from thesis_lib.common.flat_params import model_to_vector, parameter_count, vector_to_model
 from thesis_lib.networks import (
     CNNCompressor,
     ElmanController,
     QNetwork,
-    count_parameters,
     preprocess_frames,
 )
-from thesis_lib.tables import architecture, q_network_summary
+from thesis_lib.results.tables import architecture, q_network_summary
 
 TABLE_7_1 = [  # Layer, Input, Output, Parameters
     ("Convolutional 1", "(1, 64, 64)", "(10, 63, 63)", 50),
@@ -47,10 +46,10 @@ def rows(frame):
 
 
 def test_parameter_counts_match_the_thesis():
-    assert count_parameters(CNNCompressor()) == 993
-    assert count_parameters(ElmanController()) == 33
+    assert parameter_count(CNNCompressor()) == 993
+    assert parameter_count(ElmanController()) == 33
     assert ElmanController.parameters_per_controller() == 33
-    assert count_parameters(QNetwork()) == 305_713
+    assert parameter_count(QNetwork()) == 305_713
 
 
 def test_table_7_1_traced_from_the_model():
@@ -93,7 +92,7 @@ def test_elman_keeps_state_resets_and_batches_independent_controllers():
     torch.manual_seed(0)
     singles = [ElmanController() for _ in range(4)]
     batch = ElmanController(n_controllers=4)
-    batch.load_population(torch.stack([s.population_vectors()[0] for s in singles]))
+    batch.load_population(torch.as_tensor(np.stack([model_to_vector(s) for s in singles])))
     inputs = torch.randn(6, 4, 3)
     batched = torch.stack([batch(x) for x in inputs])
     for k, single in enumerate(singles):
@@ -170,7 +169,7 @@ def test_flat_vector_round_trip_is_exact(model_cls):
     torch.manual_seed(2)
     source, target = model_cls(), model_cls()
     vector = model_to_vector(source)
-    assert vector.shape == (count_parameters(source),)
+    assert vector.shape == (parameter_count(source),)
     vector_to_model(vector, target)
     for a, b in zip(source.parameters(), target.parameters()):
         assert torch.equal(a, b)

@@ -8,18 +8,20 @@ import pandas as pd
 import pytest
 from deap import creator
 
-from thesis_lib.compressor import N_PARAMETERS, CompressorObjective, single_fitness
+from thesis_lib.common.evaluators import ProcessPoolEvaluator
+from thesis_lib.common.flat_params import model_to_vector
 from thesis_lib.data.images import synthetic_road_images as road_images
-from thesis_lib.neuroevolution import (
-    BatchedEvaluator,
-    NeuroevolutionHyperparameters,
-    ProcessPoolEvaluator,
-    initial_population,
-    load_checkpoint,
-    neuroevolution,
-)
-from thesis_lib.plots.evolution import feature_scatter, fitness_by_mutation, fitness_panels
-from thesis_lib.tables import best_fitness_by_mutation, neuroevolution_hyperparameters
+from thesis_lib.networks import CNNCompressor
+from thesis_lib.neuroevolution.checkpoints import load_checkpoint
+from thesis_lib.neuroevolution.compressor import CompressorObjective
+from thesis_lib.neuroevolution.compressor_forward import N_PARAMETERS
+from thesis_lib.neuroevolution.ga import initial_population, neuroevolution
+from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
+from thesis_lib.policy_search.controller import N_PARAMETERS as RNN_PARAMETERS
+from thesis_lib.policy_search.controller import BatchedPolicyEvaluator, PolicyEvaluationConfig
+from thesis_lib.policy_search.remote import evaluate_controller_env
+from thesis_lib.results.plots.evolution import feature_scatter, fitness_by_mutation, fitness_panels
+from thesis_lib.results.tables import best_fitness_by_mutation, neuroevolution_hyperparameters
 
 TINY = NeuroevolutionHyperparameters(
     population_size=16, tournament_size=4, generations=6, mutation_probability=0.3, seed=11
@@ -160,20 +162,22 @@ def test_gaussian_initialisation_uses_mu0_sigma0():
     assert uniform.min() >= -1.5 and uniform.max() <= 1.5 and uniform.std() > 0.8
 
 
-def test_process_pool_gives_the_batched_fitness(objective):
-    population = initial_population(N_PARAMETERS, TINY.replace(population_size=6))
-    fn = functools.partial(single_fitness, images=objective.images)
+def test_process_pool_gives_the_batched_fitness():
+    """Algorithm 2's per-controller path in worker processes scores as the batched race."""
+    cnn = CNNCompressor()
+    config = PolicyEvaluationConfig(episode_steps=6)
+    population = initial_population(RNN_PARAMETERS, TINY.replace(population_size=4))
+    fn = functools.partial(evaluate_controller_env, cnn=model_to_vector(cnn), config=config)
     with ProcessPoolEvaluator(fn, processes=2) as pool:
         pooled = pool(population)
     assert pool._executor is None  # closed on leaving the block
-    # the plain module and the stacked network add float32 terms in other orders
-    np.testing.assert_allclose(pooled, BatchedEvaluator(objective)(population), rtol=1e-4)
+    np.testing.assert_array_equal(pooled, BatchedPolicyEvaluator(cnn, config)(population))
 
 
 def test_creator_classes_are_created_once():
     import importlib
 
-    import thesis_lib.neuroevolution as module
+    import thesis_lib.neuroevolution.ga as module
 
     before = creator.NeuroevolutionIndividual
     importlib.reload(module)
@@ -218,7 +222,7 @@ def test_seeds_are_drawn_as_their_mean_with_a_band_from_lowest_to_highest():
 def test_the_seed_spread_of_the_best_fitness():
     from types import SimpleNamespace
 
-    from thesis_lib.tables import seed_spread, sweep_summary
+    from thesis_lib.results.tables import seed_spread, sweep_summary
 
     def run(best, seed):
         frame = pd.DataFrame({"max": [best], "mean": [best / 2], "nevals": [10]})
@@ -240,7 +244,7 @@ def test_the_seed_spread_of_the_best_fitness():
 
 
 def test_compare_runs_sets_runs_side_by_side(objective):
-    from thesis_lib.neuroevolution import compare_runs
+    from thesis_lib.neuroevolution.ga import compare_runs
 
     runs = {
         "plain": neuroevolution(N_PARAMETERS, objective, TINY, progress=False),
@@ -267,7 +271,7 @@ def two_runs(objective):
 
 
 def test_stacked_logbooks_label_every_generation_of_every_run(two_runs):
-    from thesis_lib.neuroevolution import stacked_logbooks
+    from thesis_lib.neuroevolution.ga import stacked_logbooks
 
     keyed = {(7, p): run for p, run in two_runs.items()}
     frame = stacked_logbooks(keyed, ("seed", "mutation_probability"))
@@ -280,7 +284,7 @@ def test_stacked_logbooks_label_every_generation_of_every_run(two_runs):
 
 
 def test_best_fitness_of_sweep_and_the_final_relu_table(two_runs):
-    from thesis_lib.tables import best_fitness_of_sweep, final_relu_hypothesis
+    from thesis_lib.results.tables import best_fitness_of_sweep, final_relu_hypothesis
 
     table = best_fitness_of_sweep(two_runs, ceiling=2.0)
     assert table["kit best fitness"].tolist() == [r.best_fitness for r in two_runs.values()]
@@ -295,7 +299,7 @@ def test_best_fitness_of_sweep_and_the_final_relu_table(two_runs):
 def test_show_table_displays_the_markdown_table(monkeypatch):
     import IPython.display
 
-    from thesis_lib.tables import show_table
+    from thesis_lib.results.tables import show_table
 
     shown = []
     monkeypatch.setattr(IPython.display, "display", shown.append)

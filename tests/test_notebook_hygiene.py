@@ -47,7 +47,7 @@ def test_notebook_is_clean(path):
 
 
 def test_notebooks_are_the_registry_chapters_numbered_in_reading_order():
-    from thesis_lib.registry import REGISTRY
+    from thesis_lib.results.registry import REGISTRY
 
     names = [p.name for p in NOTEBOOKS]
     assert {p.parent for p in NOTEBOOKS} == {REPO / "notebooks"}, "a notebook outside notebooks/"

@@ -6,7 +6,7 @@ import json
 import nbformat
 import pytest
 
-from thesis_lib.notebooks import NotebookFailed, discover, run_notebook, run_notebooks
+from thesis_lib.kit.notebooks import NotebookFailed, discover, run_notebook, run_notebooks
 
 
 @pytest.mark.long_running(seconds=227)
@@ -83,7 +83,7 @@ def _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir):
     import numpy as np
     from PIL import Image
 
-    from thesis_lib.registry import REGISTRY
+    from thesis_lib.results.registry import REGISTRY
 
     report = (results_dir / "REPORT.md").read_text()
     assert "MISSING" not in report, "the quick run left thesis items missing"

@@ -20,7 +20,7 @@ from environment.race.tracks import (
     registered_tracks,
 )
 from environment.race.vector import PixelRaceVectorEnv
-from thesis_lib.objective import race_fitness
+from thesis_lib.policy_search.race_objective import race_fitness
 
 
 @pytest.fixture(scope="module")
@@ -81,12 +81,12 @@ def test_a_single_env_frame_is_the_batch_frame_of_the_same_car(tracks):
         [random_poses(tracks["track_a"], 96, seed=1), random_poses(tracks["track_b"], 96, seed=2)]
     )
     batch = RaceBatch(["track_a"] * 96 + ["track_b"] * 96)
-    batch.set_pose(poses)
+    batch.reset(poses=poses)
     frames = batch.observe()
     for car in (0, 17, 95, 96, 150, 191):
         env = gymnasium.make("PixelRace-v0", track=("track_a", "track_b")[car // 96]).unwrapped
         env.reset(seed=0)
-        env.batch.set_pose(poses[car : car + 1])
+        env.batch.reset(poses=poses[car : car + 1])
         np.testing.assert_array_equal(env.batch.observe()[0], frames[car])
         env.close()
 
@@ -130,7 +130,7 @@ def test_wall_hit_gives_damage_and_no_tunnelling(tracks):
     batch = RaceBatch(["track_a"], cfg)
     a = tracks["track_a"]
     x, y, h = a.start_pose
-    batch.set_pose([[x + 10, y, h + np.radians(60)]])  # aimed at the left wall
+    batch.reset(poses=[[x + 10, y, h + np.radians(60)]])  # aimed at the left wall
     limit = a.wall_offset - cfg.car.radius
     max_d = 0.0
     for _ in range(40):
@@ -142,7 +142,7 @@ def test_wall_hit_gives_damage_and_no_tunnelling(tracks):
     assert sig["max_velocity"][0] > 15  # the 10 km/h limit is off
     # A harder hit costs more damage.
     slow = RaceBatch(["track_a"], RaceConfig(speed_limit_kmh=5.0))
-    slow.set_pose([[x + 10, y, h + np.radians(60)]])
+    slow.reset(poses=[[x + 10, y, h + np.radians(60)]])
     for _ in range(40):
         slow.step(np.array([[0.0, 1.0]]), observe=False)
     assert 0 < slow.signals()["damage"][0] < sig["damage"][0]
@@ -155,7 +155,7 @@ def test_run_off_slows_the_car_so_leaving_the_asphalt_costs_distance(tracks):
     side = np.array([-np.sin(h), np.cos(h)])  # to the left of the start line
     off = 0.5 * a.width + 0.5  # centre half a metre off the asphalt, clear of the wall
     batch = RaceBatch(["track_a", "track_a"])
-    batch.set_pose([[x, y, h], [x + off * side[0], y + off * side[1], h]])
+    batch.reset(poses=[[x, y, h], [x + off * side[0], y + off * side[1], h]])
     for _ in range(15):  # 3 s at full throttle along the start straight
         _, sig = batch.step(np.array([[0.0, 1.0], [0.0, 1.0]]), observe=False)
     assert not sig["off_track"][0] and sig["off_track"][1]
@@ -167,7 +167,7 @@ def test_run_off_slows_the_car_so_leaving_the_asphalt_costs_distance(tracks):
 
     cfg = RaceConfig()
     free = RaceBatch(["track_a"], replace(cfg, car=replace(cfg.car, runoff_drag=0.0)))
-    free.set_pose([[x + off * side[0], y + off * side[1], h]])
+    free.reset(poses=[[x + off * side[0], y + off * side[1], h]])
     for _ in range(15):
         _, sig = free.step(np.array([[0.0, 1.0]]), observe=False)
     assert sig["off_track"][0] and sig["speed"][0] == pytest.approx(10.0)

@@ -15,7 +15,7 @@ from environment.race.figures import (
     mirror_views,
 )
 from environment.race.tracks import builtin_tracks
-from thesis_lib.plots.evolution import image_row
+from thesis_lib.results.plots.evolution import image_row
 
 
 def test_figure_5_1_shows_full_view_and_its_64x64_luminance():

@@ -9,9 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from environment.race.client import RemotePixelRaceEnv, ServerTimeout
 from environment.race.env import PixelRaceEnv
-from environment.race.server import RaceServerPool, ServerError
+from environment.race.zeromq.client import RemotePixelRaceEnv
+from environment.race.zeromq.server import RaceServerPool
+from environment.race.zeromq.transport import ServerError, ServerTimeout
 
 
 def pid_alive(pid: int) -> bool:
@@ -97,7 +98,7 @@ def test_server_does_not_outlive_a_crashed_parent(tmp_path):
     script = textwrap.dedent(
         """
         import os, sys
-        from environment.race.server import RaceServer
+        from environment.race.zeromq.server import RaceServer
         server = RaceServer().start()
         print(server.process.pid, flush=True)
         os._exit(3)  # crash: no __exit__, no atexit

@@ -6,18 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_lib.data.experience import Episode, ExperienceSet, Transitions
+from thesis_lib.data.episodes import Episode, ExperienceSet, Transitions
 from thesis_lib.networks import QNetwork, preprocess_frames
-from thesis_lib.rcnfq import (
-    FittedQ,
-    KerasRMSprop,
-    RCNFQHyperparameters,
-    pattern_set,
-    preset,
-    q_prediction_summary,
-    reward_summary,
-    select_action,
-)
+from thesis_lib.rcnfq.fit import FittedQ, KerasRMSprop, pattern_set
+from thesis_lib.rcnfq.hyperparameters import RCNFQHyperparameters, preset
+from thesis_lib.rcnfq.policy import select_action
+from thesis_lib.rcnfq.summaries import q_prediction_summary, reward_summary
 
 
 def random_transitions(n: int, seed: int = 0) -> Transitions:
@@ -94,7 +88,13 @@ def learnable_problem(n: int = 200, seed: int = 0) -> Transitions:
     level = np.where(bright, 190, 60)[:, None, None]
     frames = np.clip(level + rng.normal(0, 20, (n, 64, 64)), 0, 255).astype(np.uint8)
     rewards = np.where(bright, 1.0, -1.0)
-    return Transitions.from_arrays(frames, rng.integers(0, 4, n), rewards, frames)
+    return Transitions(  # s' = s: each frame is its own successor
+        frames=frames,
+        state_index=np.arange(n),
+        actions=rng.integers(0, 4, n),
+        rewards=rewards.astype(np.float32),
+        next_index=np.arange(n),
+    )
 
 
 def test_validation_loss_falls_in_the_first_target_period_and_best_is_kept():
@@ -265,8 +265,8 @@ def test_figures_and_tables_of_chapter_8(tmp_path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from thesis_lib import tables
-    from thesis_lib.plots import rcnfq as plots
+    from thesis_lib.results import tables
+    from thesis_lib.results.plots import rcnfq as plots
 
     data = learnable_problem(60)
     history = FittedQ(hp(iterations=6, target_update_every=2)).fit(data, progress=False)
@@ -342,7 +342,7 @@ def test_bootstrap_sampling_draws_with_replacement_and_is_reproducible():
 def test_experience_q_summary_reads_every_episode_and_tolerates_no_predictions():
     from types import SimpleNamespace
 
-    from thesis_lib.rcnfq import experience_q_summary
+    from thesis_lib.rcnfq.summaries import experience_q_summary
 
     episodes = [
         SimpleNamespace(

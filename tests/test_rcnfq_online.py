@@ -1,4 +1,4 @@
-"""The online loop of Algorithm 3 (thesis_lib.rcnfq_online) and make-experience, at tiny scale."""
+"""The online loop of Algorithm 3 (thesis_lib.rcnfq.online) and make-experience, at tiny scale."""
 
 from __future__ import annotations
 
@@ -12,13 +12,14 @@ import pytest
 import torch
 
 from environment.robot import link as robot_link
-from thesis_lib.data import load_experience
-from thesis_lib.rcnfq import FittedQ, preset
-from thesis_lib.rcnfq_online import (
+from thesis_lib.data.kit_format import load_experience
+from thesis_lib.rcnfq.fit import FittedQ
+from thesis_lib.rcnfq.hyperparameters import preset
+from thesis_lib.rcnfq.online import (
     OnlineConfig,
     SideFit,
-    ZmqTransport,
     evaluate_policy,
+    make_transport,
     run_online,
 )
 
@@ -78,7 +79,7 @@ def test_a_resumed_run_ends_exactly_where_an_uninterrupted_one_ends(tmp_path):
 @pytest.mark.long_running(seconds=32)
 def test_make_experience_quick_is_loadable_and_deterministic(tmp_path):
     def make(out: Path) -> dict:
-        command = [sys.executable, "-m", "thesis_lib.chapter8", "make-experience"]
+        command = [sys.executable, "-m", "thesis_lib.experiments.chapter8", "make-experience"]
         command += ["--budget", "quick"]
         command += ["--episode-length", "80", "--seed", "5", "--out", str(out), "--no-progress"]
         done = subprocess.run(
@@ -129,7 +130,7 @@ def test_the_committed_sample_loads_and_says_how_it_was_made():
     data = load_experience(sample)  # verifies the sha256s
     manifest = json.loads((sample / "manifest.json").read_text())
     assert manifest["command"] == (
-        "python -m thesis_lib.chapter8 make-experience --budget quick --seed 0"
+        "python -m thesis_lib.experiments.chapter8 make-experience --budget quick --seed 0"
     )
     assert manifest["online_config"]["replay"] == "episode"
     assert [e.n_steps for e in data] == [250] * 4
@@ -138,7 +139,7 @@ def test_the_committed_sample_loads_and_says_how_it_was_made():
 
 
 def test_a_dead_robot_is_reported_within_seconds_and_leaves_no_process():
-    transport = ZmqTransport(tiny(transport="zmq", step_timeout=5.0))
+    transport = make_transport(tiny(transport="zmq", step_timeout=5.0))
     try:
         frame = transport.start_episode(seed=1)
         assert frame.shape == (64, 64) and frame.dtype == np.uint8
@@ -207,19 +208,6 @@ def test_a_finished_fit_made_with_other_settings_is_refused(tmp_path):
         run_online(config, tmp_path, side_fits=(changed,), progress=False)
 
 
-def test_the_old_make_experience_command_points_to_the_new_one():
-    done = subprocess.run(
-        [sys.executable, "-m", "thesis_lib.data", "make-experience", "--budget", "quick"],
-        check=False,
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert done.returncode == 2
-    assert "python -m thesis_lib.chapter8 make-experience --budget quick" in done.stderr
-
-
 def test_a_killed_fit_worker_is_reported_and_the_other_workers_stop(tmp_path):
     import multiprocessing
     import os
@@ -227,8 +215,8 @@ def test_a_killed_fit_worker_is_reported_and_the_other_workers_stop(tmp_path):
     import time
     from concurrent.futures.process import BrokenProcessPool
 
-    from thesis_lib.fit_jobs import FitRunner
-    from thesis_lib.rcnfq_online import RunFolder
+    from thesis_lib.rcnfq.jobs import FitRunner
+    from thesis_lib.rcnfq.online import RunFolder
 
     config = tiny(episodes=1, epsilon_schedule=(1.0,), fit_after_last=True)
     run_online(config, tmp_path, progress=False, stop_after_stage=1)  # episode 1 only
@@ -277,8 +265,8 @@ def test_recorded_episodes_are_replayed_without_a_robot(tmp_path):
 def test_a_recorded_episode_replays_to_the_robot_path_it_drove(tmp_path):
     from dataclasses import replace as with_
 
-    from thesis_lib.plots.rcnfq import robot_drive_animation
-    from thesis_lib.rcnfq_online import replay_poses
+    from thesis_lib.rcnfq.online import replay_poses
+    from thesis_lib.results.plots.rcnfq import robot_drive_animation
 
     config = tiny(random_start=True)
     run = run_online(config, tmp_path, progress=False)
@@ -298,7 +286,7 @@ def test_a_recorded_episode_replays_to_the_robot_path_it_drove(tmp_path):
     assert (tmp_path / "drive.gif").stat().st_size > 1000
     from PIL import Image
 
-    from thesis_lib.plots.rcnfq import save_robot_drive
+    from thesis_lib.results.plots.rcnfq import save_robot_drive
 
     gif = save_robot_drive(config, run.experience, tmp_path / "both.gif", steps=20)
     assert gif == tmp_path / "both.gif"

@@ -13,10 +13,10 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from thesis_lib.artefacts import save_figure, save_table
-from thesis_lib.notebooks import REPO_ROOT
-from thesis_lib.reference import REFERENCE_DIR, make_reference
-from thesis_lib.registry import REGISTRY
+from thesis_lib.kit.reference import make_reference
+from thesis_lib.paths import KIT_ROOT, REFERENCE_DIR
+from thesis_lib.results.artefacts import save_figure, save_table
+from thesis_lib.results.registry import REGISTRY
 
 
 def test_the_reference_lists_all_items_and_every_file_it_names_exists():
@@ -61,7 +61,7 @@ def test_the_reference_is_small_and_was_made_from_a_commit_of_this_history():
 
     def git(*args):
         return subprocess.run(
-            ["git", "-C", str(REPO_ROOT), *args], capture_output=True, text=True, check=False
+            ["git", "-C", str(KIT_ROOT), *args], capture_output=True, text=True, check=False
         )
 
     if git("rev-parse", "--is-inside-work-tree").returncode != 0:
@@ -128,7 +128,7 @@ def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(
 
 
 def test_progress_bars_settle_to_what_a_terminal_shows():
-    from thesis_lib.reference import settled_progress
+    from thesis_lib.kit.reference import settled_progress
 
     assert settled_progress("gen 1\rgen 2\rgen 3\ndone\n") == "gen 3\ndone\n"
     assert settled_progress("plain\ntext") == "plain\ntext"

@@ -9,10 +9,10 @@ import matplotlib.pyplot as plt
 import pandas as pd
 import pytest
 
-from thesis_lib import reference
-from thesis_lib.artefacts import save_figure, save_table
-from thesis_lib.registry import REGISTRY, item
-from thesis_lib.report import write_report
+from thesis_lib.kit import compare
+from thesis_lib.kit.report import write_report
+from thesis_lib.results.artefacts import save_figure, save_table
+from thesis_lib.results.registry import REGISTRY, item
 
 
 def test_report_marks_produced_and_missing_items(tmp_path):
@@ -147,14 +147,14 @@ def test_measured_tolerances_hold_a_rerun_to_the_spread_of_seeds_and_dispatch_le
         runs, (240.0, 250.0, 244.0), ("0.20/2", "0.02/2", "0.20/2")
     ):
         _figure_7_4(folder, best, configuration)
-    table = reference.measure_tolerances(runs, note="three seeds")
+    table = compare.measure_tolerances(runs, note="three seeds")
     rule = table["items"]["Figure 7.4"]
     assert rule["best"] == {"width": [20.0], "range": [10.0]}  # 2 x (250 - 240)
     assert rule["driver"] == {"width": [0.0], "range": [0.0]}  # the same in every run
     assert rule["seeds"]["width"] == [0.0]
     assert rule["best_configuration"] == {"varies": ["0.20/2", "0.02/2"]}
     assert "3 quick-budget runs" in table["how"]
-    monkeypatch.setattr(reference, "TOLERANCE_DIR", tmp_path / "tolerances")
+    monkeypatch.setattr(compare, "TOLERANCE_DIR", tmp_path / "tolerances")
     (tmp_path / "tolerances").mkdir()
     (tmp_path / "tolerances" / "quick.json").write_text(json.dumps(table))
 
@@ -174,4 +174,4 @@ def test_measured_tolerances_hold_a_rerun_to_the_spread_of_seeds_and_dispatch_le
     _figure_7_4(run, 244.0)
     assert _matches(run, ref)["Figure 7.4"].label == "bit-identical"
     with pytest.raises(ValueError, match="at least 2 finished runs of one budget"):
-        reference.measure_tolerances([runs[0], _run(tmp_path / "t", budget="thesis")])
+        compare.measure_tolerances([runs[0], _run(tmp_path / "t", budget="thesis")])

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import zmq
 
+from environment.plumbing.wire import WireError, decode, encode
 from environment.robot.camera import to_grayscale
 from environment.robot.link import RobotLink, RobotProtocolError, RobotSilentError, SimulatedRobot
 from environment.robot.protocol import decode_frame, encode_frame, encode_jpeg
 from environment.robot.sim import RobotSim
-from environment.wire import WireError, decode, encode
 
 ANY = "tcp://127.0.0.1:*"
 ROOT = Path(__file__).resolve().parents[1]

@@ -2,7 +2,7 @@
 
 A candidate's fitness must depend on its own genes alone: not on how many other
 candidates share its race batch, where in the batch it sits, how the population
-is chunked, or which worker scores it (thesis_lib.cpu says why this is kept
+is chunked, or which worker scores it (thesis_lib.common.cpu says why this is kept
 apart from agreement across CPUs). A car's race is chaotic, so one flipped bit
 in one pixel is a different fitness hundreds of steps later: every comparison
 here is bit for bit.
@@ -25,11 +25,15 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_lib.compressor import CompressorObjective
-from thesis_lib.controller import N_PARAMETERS, PolicyEvaluationConfig, evaluate_population
-from thesis_lib.cpu import DISPATCH_LEVELS, dispatch_environment, runnable_levels
-from thesis_lib.data import training_images
+from thesis_lib.common.cpu import DISPATCH_LEVELS, dispatch_environment, runnable_levels
+from thesis_lib.data.images import training_images
 from thesis_lib.networks import CNNCompressor
+from thesis_lib.neuroevolution.compressor import CompressorObjective
+from thesis_lib.policy_search.controller import (
+    N_PARAMETERS,
+    PolicyEvaluationConfig,
+    evaluate_population,
+)
 
 pytestmark = pytest.mark.invariance
 
@@ -168,7 +172,7 @@ def test_dispatch_levels_refuse_what_this_cpu_cannot_run_and_say_why():
         with pytest.raises(ValueError, match=f"cannot run the '{level}' dispatch level"):
             dispatch_environment(level)
     done = subprocess.run(
-        [sys.executable, "-m", "thesis_lib.cpu", "sse9", "true"],
+        [sys.executable, "-m", "thesis_lib.common.cpu", "sse9", "true"],
         check=False,
         capture_output=True,
         text=True,

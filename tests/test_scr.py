@@ -10,9 +10,8 @@ from gymnasium.utils.env_checker import check_env
 
 from environment.race.driver import PurePursuitDriver
 from environment.race.env import PixelRaceEnv
-from environment.race.scr import ScrRace, ScrServer, ScrServerPool
-from environment.race.scr_client import SENSOR_SIZES, ScrRaceEnv, parse_sensors
-from environment.race.scr_protocol import (
+from environment.race.scr.client import SENSOR_SIZES, ScrRaceEnv, parse_sensors
+from environment.race.scr.protocol import (
     DEFAULT_ANGLES,
     IDENTIFIED,
     RESTART,
@@ -21,14 +20,16 @@ from environment.race.scr_protocol import (
     format_init,
     parse_groups,
 )
-from environment.race.scr_sensors import pose_from_sensors
-from environment.race.server import RaceServer
+from environment.race.scr.sensors import pose_from_sensors
+from environment.race.scr.server import ScrRace, ScrServer, ScrServerPool
 from environment.race.simulator import RaceBatch
 from environment.race.textures import luminance
 from environment.race.tracks import builtin_tracks
-from environment.race.transport import ServerTimeout
-from thesis_lib.controller import N_PARAMETERS, PolicyEvaluationConfig, evaluate_controller_scr
+from environment.race.zeromq.server import RaceServer
+from environment.race.zeromq.transport import ServerTimeout
 from thesis_lib.networks import CNNCompressor
+from thesis_lib.policy_search.controller import N_PARAMETERS, PolicyEvaluationConfig
+from thesis_lib.policy_search.remote import evaluate_controller_scr
 
 
 def free_consecutive_ports(n: int) -> int:
@@ -138,7 +139,7 @@ def on_straight(race: ScrRace, offset: float, heading_offset: float = 0.0) -> No
     normal = np.array([-tangent[0, 1], tangent[0, 0]])
     xy = point[0] + offset * normal
     heading = np.arctan2(tangent[0, 1], tangent[0, 0]) + heading_offset
-    race.batch.set_pose(np.array([[xy[0], xy[1], heading]]))
+    race.batch.reset(poses=np.array([[xy[0], xy[1], heading]]))
 
 
 def test_track_pos_is_zero_on_the_axis_and_one_at_the_edges():
@@ -356,7 +357,7 @@ def test_controller_evaluated_through_scr_matches_the_direct_race(vision_server)
     cnn = CNNCompressor()
     weights = np.random.default_rng(0).normal(0, 1, N_PARAMETERS)
     config = PolicyEvaluationConfig(tracks=("track_a",), episode_steps=15)
-    from thesis_lib.controller import evaluate_single
+    from thesis_lib.policy_search.controller import evaluate_single
 
     direct = evaluate_single(weights, cnn, tracks=("track_a",), config=config)
     run = evaluate_controller_scr(weights, cnn, port=vision_server.port, config=config)

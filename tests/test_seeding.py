@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_lib.seeding import seed_everything
+from thesis_lib.common.seeding import seed_everything
 
 
 def draw():

@@ -2,7 +2,7 @@
 
 import pytest
 
-from thesis_lib.variants import settings_label, split_settings
+from thesis_lib.experiments.variants import settings_label, split_settings
 
 GROUPS = {"GA": {"elitism", "seed"}, "car": {"runoff_drag", "seed"}}
 

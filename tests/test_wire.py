@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from environment.wire import WireError, decode, encode
+from environment.plumbing.wire import WireError, decode, encode
 
 
 def test_round_trip_keeps_header_and_arrays():

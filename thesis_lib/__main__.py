@@ -2,7 +2,7 @@
 
 * ``python -m thesis_lib reproduce --budget quick|thesis [--scheduler ADDRESS]`` runs the notebooks;
 * ``python -m thesis_lib make-reference results/thesis`` turns a finished thesis-budget run
-  into the committed reference ``data/reference/thesis`` (:mod:`thesis_lib.reference`);
+  into the committed reference ``data/reference/thesis`` (:mod:`thesis_lib.kit.reference`);
 * ``python -m thesis_lib compare RUN REFERENCE`` writes RUN's report compared with another
   run folder of the same budget and seed (another CPU, another dispatch level), item by item;
 * ``python -m thesis_lib measure-tolerances RUN RUN ... --out data/tolerances/quick.json``
@@ -16,14 +16,19 @@ import json
 import sys
 from pathlib import Path
 
-from thesis_lib.notebooks import BUDGETS, RESULTS_ROOT, NotebookFailed, discover, run_notebooks
+from thesis_lib.experiments.budgets import BUDGET_NAMES
+from thesis_lib.kit.compare import measure_tolerances
+from thesis_lib.kit.notebooks import NotebookFailed, discover, run_notebooks
+from thesis_lib.kit.reference import make_reference
+from thesis_lib.kit.report import write_report
+from thesis_lib.paths import REFERENCE_DIR, RESULTS_ROOT
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m thesis_lib")
     sub = parser.add_subparsers(dest="command", required=True)
     rep = sub.add_parser("reproduce", help="execute every notebook in order with papermill")
-    rep.add_argument("--budget", choices=BUDGETS, default="quick")
+    rep.add_argument("--budget", choices=BUDGET_NAMES, default="quick")
     rep.add_argument("--seed", type=int, default=0)
     rep.add_argument("--results", default=str(RESULTS_ROOT), help="results root folder")
     rep.add_argument("--timeout", type=float, default=None, help="per-notebook limit in seconds")
@@ -62,16 +67,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "compare":
         return _compare(args.run, args.reference)
     if args.command == "measure-tolerances":
-        from thesis_lib.reference import measure_tolerances
-
         table = measure_tolerances(args.runs, args.note)
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(table, indent=1) + "\n")
         print(f"{len(table['items'])} items measured: {table['how']} -> {args.out}")
         return 0
     if args.command == "make-reference":
-        from thesis_lib.reference import REFERENCE_DIR, make_reference
-
         files = make_reference(args.run, args.out or REFERENCE_DIR, args.note)
         size = sum(f.stat().st_size for f in files)
         print(f"{len(files)} files, {size / 1e6:.1f} MB in {files[0].parent}")
@@ -100,7 +101,6 @@ def main(argv: list[str] | None = None) -> int:
 def _compare(run: str, other: str) -> int:
     """Write ``run``'s REPORT against ``other`` and print each item's match; exit 1 if any
     item differs or its verdict does not agree."""
-    from thesis_lib.report import write_report
 
     md_path, _, items = write_report(run, reference_dir=other)
     bad = 0

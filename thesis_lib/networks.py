@@ -14,14 +14,12 @@ from __future__ import annotations
 import math
 from typing import Literal
 
+import numpy as np
 import torch
 from torch import nn
 
 from environment.robot.robot import N_ACTIONS
 from thesis_lib.dropout import FastDropout
-
-# count_parameters: the one definition lives with the flat vectors it measures
-from thesis_lib.flat_params import parameter_count as count_parameters  # noqa: F401
 
 IMAGE_SHAPE = (1, 64, 64)
 """Every network in the thesis reads one 64x64 grayscale image (channels first)."""
@@ -63,6 +61,27 @@ class CNNCompressor(nn.Module):
     @staticmethod
     def example_input() -> torch.Tensor:
         return torch.zeros(1, *IMAGE_SHAPE)
+
+
+def images_to_tensor(images: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """uint8 grayscale images ``(N, 64, 64)`` or ``(N, 1, 64, 64)`` -> float32 ``(N, 1, 64, 64)`` in [0, 1].
+
+    The compressor's input scaling (``x / 255``), shared by notebooks 01 and 02.
+    Raises ``TypeError`` for non-uint8 input and ``ValueError`` for a wrong shape.
+    """
+    array = torch.as_tensor(np.asarray(images))
+    if array.dtype != torch.uint8:
+        raise TypeError(
+            f"images_to_tensor expects uint8 grayscale images (0..255), got dtype {array.dtype}; "
+            "convert with np.asarray(images, dtype=np.uint8) if they hold integer gray levels"
+        )
+    if array.dim() == 3:
+        array = array.unsqueeze(1)
+    if array.dim() != 4 or array.shape[1] != 1:
+        raise ValueError(
+            f"expected images of shape (N, H, W) or (N, 1, H, W), got {tuple(array.shape)}"
+        )
+    return array.float() / 255.0
 
 
 class ElmanController(nn.Module):
@@ -154,11 +173,6 @@ class ElmanController(nn.Module):
             size = param[0].numel()
             param.data.copy_(vectors[:, offset : offset + size].reshape(param.shape))
             offset += size
-
-    def population_vectors(self) -> torch.Tensor:
-        """The ``(B, 33)`` matrix of flat parameter vectors, inverse of :meth:`load_population`."""
-        parts = [p.detach().reshape(self.n_controllers, -1) for p in self._ordered()]
-        return torch.cat(parts, dim=1)
 
     def _ordered(self) -> tuple[nn.Parameter, ...]:
         return (self.w_in, self.w_rec, self.b_h, self.w_out, self.b_out)

@@ -12,12 +12,12 @@ Importing this package is cheap; the pieces live in submodules:
   as a Gymnasium env and vector env;
 * :mod:`environment.race.driver` -- the built-in pure-pursuit driver (Section 7.2);
 * :mod:`environment.race.capture` -- the Section 7.2 training images;
-* :mod:`environment.race.server` / :mod:`environment.race.client` -- ZeroMQ
-  race servers (Section 5.3.1), over :mod:`environment.race.transport`;
-* :mod:`environment.race.scr` / :mod:`environment.race.scr_client` -- TORCS's
+* :mod:`environment.race.zeromq.server` / :mod:`environment.race.zeromq.client` -- ZeroMQ
+  race servers (Section 5.3.1), over :mod:`environment.race.zeromq.transport`;
+* :mod:`environment.race.scr.server` / :mod:`environment.race.scr.client` -- TORCS's
   SCR protocol: a server for the kit's car and a Gymnasium env for any SCR
-  server, over :mod:`environment.race.scr_protocol` and
-  :mod:`environment.race.scr_sensors`;
+  server, over :mod:`environment.race.scr.protocol` and
+  :mod:`environment.race.scr.sensors`;
 * :mod:`environment.race.figures` -- Figures 5.1 and 5.2.
 
 See ``environment/race/README.md`` for the model, units and wire messages.

@@ -48,7 +48,7 @@ class PurePursuitDriver:
         """(N, 2) actions of cars on ``track`` at ``pose`` (N, 3), arc length and speed (N,).
 
         The state need not come from a :class:`RaceBatch`: through SCR it is
-        :func:`environment.race.scr_sensors.pose_from_sensors`."""
+        :func:`environment.race.scr.sensors.pose_from_sensors`."""
         car = car or CarParams()
         pose = np.asarray(pose, dtype=np.float64).reshape(-1, 3)
         target, _ = track.point_at(np.asarray(arc_length, dtype=np.float64) + self.lookahead)

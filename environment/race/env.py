@@ -11,7 +11,7 @@ is held for ``physics_steps_per_control`` physics steps of 0.022 s.
 * Reward: the world's documented default (:mod:`environment.race.reward`), the
   change of the race score over the step, so the return of an episode is its
   score ``info["fitness"]``; with the default weights that is the Section 7.5
-  fitness (the GA's objective itself is :mod:`thesis_lib.objective`).
+  fitness (the GA's objective itself is :mod:`thesis_lib.policy_search.race_objective`).
 * ``terminated`` is always False (the car cannot finish or die); ``truncated``
   becomes True after ``episode_steps`` (default 500 control steps = 99 s).
 * ``info``: ``distance`` (m), ``damage``, ``speed`` and ``max_velocity`` (km/h),

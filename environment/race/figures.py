@@ -15,7 +15,9 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
+from environment.race.driver import PurePursuitDriver
 from environment.race.render import Renderer, downsample_luminance
+from environment.race.simulator import RaceBatch
 from environment.race.tracks import Track, builtin_tracks, get_track
 
 
@@ -123,8 +125,6 @@ def mirror_views(pose_a, pose_b) -> tuple[dict[str, np.ndarray], float]:
 
 def driver_paths(tracks=("track_a", "track_b"), control_steps: int = 500) -> list[np.ndarray]:
     """Positions of the built-in driver over ``control_steps`` on each track."""
-    from environment.race.driver import PurePursuitDriver
-    from environment.race.simulator import RaceBatch
 
     batch = RaceBatch(list(tracks))
     driver = PurePursuitDriver()

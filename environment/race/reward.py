@@ -3,7 +3,7 @@
 The world reports measurements (:meth:`~environment.race.simulator.RaceBatch.signals`:
 distance, damage, speeds, off-track state, control changes); what a learner
 optimises is the learner's business (the GA's Section 7.5 objective is
-:mod:`thesis_lib.objective`). A Gymnasium env still needs a scalar reward, so
+:mod:`thesis_lib.policy_search.race_objective`). A Gymnasium env still needs a scalar reward, so
 ``PixelRace-v0`` has a documented default: the change over each step of
 :func:`race_score`, so an episode's return is its final score (``info["fitness"]``).
 

@@ -10,7 +10,7 @@ algorithm uses directly::
     signals = batch.signals()                      # measurements, (N,) each
 
 The world reports measurements only; the GA's Section 7.5 objective made from
-them is :func:`thesis_lib.objective.race_fitness`, and the envs' default reward
+them is :func:`thesis_lib.policy_search.race_objective.race_fitness`, and the envs' default reward
 is :mod:`environment.race.reward`.
 
 Timing (Section 7.4): the physics step is ``physics_dt = 0.022`` s; one
@@ -180,19 +180,26 @@ class RaceBatch:
 
     # ------------------------------------------------------------------ state
 
-    def reset(self, seed: int | None = None, backwards=False) -> np.ndarray:
+    def reset(
+        self, seed: int | None = None, backwards=False, poses: np.ndarray | None = None
+    ) -> np.ndarray:
         """All cars to their starting lines at rest; returns the first observations.
 
         The start is deterministic, so ``seed`` only exists for API symmetry
         (it is accepted and recorded). ``backwards`` (bool or (N,) bools)
         turns a car around on the line, facing against the driving direction;
         that is how a car drives backwards, since there is no reverse gear.
+        ``poses`` (N, 3) of x, y, heading starts the cars there instead (a car
+        aimed at a wall, or beside the asphalt), still at rest.
         """
         self.seed = seed
         back = np.broadcast_to(np.asarray(backwards, dtype=bool), (self.num_cars,))
-        for k, t in enumerate(self.tracks):
-            x, y, h = t.start_pose
-            self.pose[self._groups[k]] = (x, y, h)
+        if poses is None:
+            for k, t in enumerate(self.tracks):
+                x, y, h = t.start_pose
+                self.pose[self._groups[k]] = (x, y, h)
+        else:
+            self.pose = np.array(poses, dtype=np.float64).reshape(self.num_cars, 3)
         self.pose[back, 2] += np.pi
         self.pose[:, 2] = np.angle(np.exp(1j * self.pose[:, 2]))
         self.speed = np.zeros(self.num_cars)  # m/s along the heading (negative = rolling back)
@@ -205,12 +212,6 @@ class RaceBatch:
         self.collisions = np.zeros(self.num_cars, dtype=np.int64)
         self._s, self._d, self._seg = self._project(self.pose[:, :2], None)
         return self.observe()
-
-    def set_pose(self, pose: np.ndarray, speed: np.ndarray | float = 0.0) -> None:
-        """Place the cars at ``pose`` (N, 3) with ``speed`` (m/s); signals keep counting."""
-        self.pose = np.array(pose, dtype=np.float64).reshape(self.num_cars, 3)
-        self.speed = np.broadcast_to(np.asarray(speed, dtype=np.float64), (self.num_cars,)).copy()
-        self._s, self._d, self._seg = self._project(self.pose[:, :2], None)
 
     def _project(self, xy: np.ndarray, hint, window: int = 3, cars=None):
         """Arc length, lateral offset and segment of every car; sets ``self._normal``.

@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from environment.race.tracks import Track
+from environment.race.tracks import Track, builtin_tracks, registered_tracks
 
 LUMA = np.array([0.299, 0.587, 0.114])
 """ITU-R BT.601 weights of R, G and B in a texel's luminance."""
@@ -313,7 +313,6 @@ def _original_of(mirror: Track) -> Track:
     from it when no track of that name (or only one with other points) is known:
     a mirror of an unregistered track races like any other.
     """
-    from environment.race.tracks import builtin_tracks, registered_tracks
 
     flip = np.array([1.0, -1.0])
     known = {**builtin_tracks(), **registered_tracks()}.get(mirror.mirror_of)

@@ -7,7 +7,7 @@
 * :func:`plot_reward_machine` -- Section 6.5's reward machine as a state diagram.
 
 Each returns a matplotlib ``Figure``; nothing is saved here (notebooks save
-through ``thesis_lib.artefacts.save_figure``).
+through ``thesis_lib.results.artefacts.save_figure``).
 """
 
 from __future__ import annotations

@@ -39,7 +39,8 @@ from typing import Any, NamedTuple, Self
 import numpy as np
 import zmq
 
-from environment.lifecycle import ChildRegistry, end_process, spawn_module
+from environment.plumbing.lifecycle import ChildRegistry, end_process, spawn_module
+from environment.plumbing.wire import WireError, decode, encode
 from environment.robot.protocol import (
     DEFAULT_FRAME_ADDRESS,
     DEFAULT_STEP_ADDRESS,
@@ -49,7 +50,6 @@ from environment.robot.protocol import (
     decode_frame,
 )
 from environment.robot.robot import ACTIONS
-from environment.wire import WireError, decode, encode
 
 POLL_SLICE_MS = 50
 

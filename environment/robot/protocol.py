@@ -17,7 +17,7 @@ address) and both connected by the robot:
   bare JPEG (a message starting with ``FF D8``) is also accepted and treated as
   an unstamped frame (for a minimal real robot).
 * **Steps**: robot ``REQ`` -> server ``REP``, messages in the kit's wire format
-  (:mod:`environment.wire`, JSON header, no arrays). At each time step the
+  (:mod:`environment.plumbing.wire`, JSON header, no arrays). At each time step the
   robot sends ``{"type": "step", "protocol": 1, "step": t, "frame": k,
   "action": a, "reward": r, "info": {...}}`` where ``a`` is the action held
   during the step that just ended (``null`` at t = 0), ``r`` its reward
@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from environment.wire import WireError
+from environment.plumbing.wire import WireError
 
 PROTOCOL_VERSION = 1
 FRAME_MAGIC = b"RBF1"

@@ -40,7 +40,8 @@ import time
 import numpy as np
 import zmq
 
-from environment.lifecycle import die_with_parent
+from environment.plumbing.lifecycle import die_with_parent
+from environment.plumbing.wire import WireError, decode, encode
 from environment.robot.protocol import (
     DEFAULT_FRAME_ADDRESS,
     DEFAULT_STEP_ADDRESS,
@@ -50,7 +51,6 @@ from environment.robot.protocol import (
 )
 from environment.robot.reward import REWARD_PRESETS
 from environment.robot.sim import RobotSim, SimConfig
-from environment.wire import WireError, decode, encode
 
 EXIT_STOPPED, EXIT_SERVER_SILENT, EXIT_PARENT_GONE, EXIT_PROTOCOL = 0, 3, 4, 5
 

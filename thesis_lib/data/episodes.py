@@ -14,7 +14,7 @@ frames plus per-step arrays:
   the action was random -- the 2016 ``q_predicted``).
 * :class:`ExperienceSet` -- the replay buffer D: a list of episodes. ``append`` is
   all-or-nothing; :meth:`ExperienceSet.transitions` gives the compact
-  :class:`Transitions` that :class:`thesis_lib.rcnfq.FittedQ` trains on, and
+  :class:`Transitions` that :class:`thesis_lib.rcnfq.fit.FittedQ` trains on, and
   :meth:`ExperienceSet.to_arrays` the explicit ``(s, a, r, s')`` arrays.
 
 On disk they are the kit's format (:mod:`thesis_lib.data.kit_format`) or the
@@ -44,7 +44,7 @@ class ExperienceFormatError(ValueError):
 
 @dataclass(frozen=True)
 class Transitions:
-    """Compact replay buffer D for :class:`thesis_lib.rcnfq.FittedQ` (Algorithm 3).
+    """Compact replay buffer D for :class:`thesis_lib.rcnfq.fit.FittedQ` (Algorithm 3).
 
     ``frames`` holds every distinct frame once (uint8 ``(F, 64, 64)``); tuple ``i``
     is ``(frames[state_index[i]], actions[i], rewards[i], frames[next_index[i]])``.
@@ -79,24 +79,6 @@ class Transitions:
 
     def __len__(self) -> int:
         return len(self.actions)
-
-    @classmethod
-    def from_arrays(
-        cls, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_states: np.ndarray
-    ) -> Transitions:
-        """Build from explicit uint8 ``(N, 64, 64)`` (or ``(N, 1, 64, 64)``) s and s' arrays."""
-        s = _as_frames(states, "states")
-        sp = _as_frames(next_states, "next_states")
-        if len(s) != len(sp):
-            raise ExperienceFormatError(f"states has {len(s)} frames but next_states {len(sp)}")
-        n = len(s)
-        return cls(
-            frames=np.concatenate([s, sp]),
-            state_index=np.arange(n, dtype=np.int64),
-            actions=np.asarray(actions, dtype=np.int64),
-            rewards=np.asarray(rewards, dtype=np.float32),
-            next_index=np.arange(n, 2 * n, dtype=np.int64),
-        )
 
 
 def _as_frames(array: np.ndarray, name: str, count: str = "N") -> np.ndarray:
@@ -300,7 +282,7 @@ class ExperienceSet:
         self.episodes.extend(new)
 
     def transitions(self) -> Transitions:
-        """The compact buffer for :class:`thesis_lib.rcnfq.FittedQ` (each frame once)."""
+        """The compact buffer for :class:`thesis_lib.rcnfq.fit.FittedQ` (each frame once)."""
         if not self.episodes:
             raise ExperienceFormatError("the experience set is empty; collect an episode first")
         frames, s_idx, sp_idx = [], [], []

@@ -22,10 +22,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-
-DEFAULT_FOLDER = REPO_ROOT / "data" / "training_images"
-"""Where the kit keeps the 40 training images (written by the race simulator)."""
+from thesis_lib.paths import TRAINING_IMAGES_DIR
 
 IMAGE_SIZE = (64, 64)
 """(height, width) of every image the compressor reads (Table 7.1)."""
@@ -112,7 +109,7 @@ def training_images(
         ValueError: no PNGs, the wrong number of them, or an image of the wrong
             size or colour mode (the message names the file).
     """
-    location = Path(folder) if folder is not None else DEFAULT_FOLDER
+    location = Path(folder) if folder is not None else TRAINING_IMAGES_DIR
     sources = _sources(location)
     if not sources:
         raise ValueError(f"{location} holds no .png images")

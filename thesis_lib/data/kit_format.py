@@ -31,15 +31,10 @@ from typing import Any
 
 import numpy as np
 
-from thesis_lib.data.episodes import (
-    ACTION_NAMES,
-    FRAME_SHAPE,
-    N_ACTIONS,
-    Episode,
-    ExperienceFormatError,
-    ExperienceSet,
-)
-from thesis_lib.files import atomic_dir
+import thesis_lib
+from environment.robot.robot import ACTION_NAMES, N_ACTIONS
+from thesis_lib.common.files import atomic_dir
+from thesis_lib.data.episodes import FRAME_SHAPE, Episode, ExperienceFormatError, ExperienceSet
 
 FORMAT_NAME = "thesis-kit-experience"
 FORMAT_VERSION = 1
@@ -56,7 +51,6 @@ def _sha256(path: Path) -> str:
 
 
 def _versions() -> dict[str, str]:
-    import thesis_lib
 
     return {
         "python": platform.python_version(),

@@ -24,16 +24,16 @@ from typing import Literal
 
 import numpy as np
 
+from environment.robot.robot import N_ACTIONS
+from thesis_lib.common.files import atomic_dir, atomic_file
 from thesis_lib.data.episodes import (
     FRAME_SHAPE,
-    N_ACTIONS,
     Episode,
     ExperienceFormatError,
     ExperienceSet,
     _check_finite,
     check_action_ids,
 )
-from thesis_lib.files import atomic_dir, atomic_file
 
 log = logging.getLogger(__name__)
 
@@ -253,6 +253,42 @@ def load_2016_layout(
         raise ValueError(
             f"pixel_scaling must be one of {list(PIXEL_SCALINGS)}, got {pixel_scaling!r}"
         )
+    actions, rewards = _actions_and_rewards(source, n_actions)
+    n = len(actions)
+    names_s, s = _frames_2016(source.load("D_s"), source.where("D_s"), n, pixel_scaling)
+    names_sp, sp = _frames_2016(
+        source.load("D_s_prime"), source.where("D_s_prime"), n, pixel_scaling
+    )
+    common = [name for name in names_s if name in names_sp]
+    if not common:
+        raise ExperienceFormatError(
+            f"{path}: D_s carries the {names_s[0]!r} scaling but D_s_prime the {names_sp[0]!r} "
+            "scaling; both must use the same one"
+        )
+    scaling = common[0]
+    s, sp = s[:, 0], sp[:, 0]
+    q_predicted = _per_tuple(source, "q_predicted", n)
+    epsilon = _per_tuple(source, "kit_epsilon", n)
+    lengths = _episode_lengths(source, s, sp, n, episode_length)
+    episodes = _episodes(
+        source, path, s, sp, actions, rewards, lengths, epsilon, q_predicted, n_actions
+    )
+    extras = {}
+    if "episode_r_history" in source.files:
+        extras["episode_r_history"] = source.load("episode_r_history")
+    message = f"{path}: pixels carry the {scaling!r} scaling ({PIXEL_SCALINGS[scaling]}); " + (
+        "converted to uint8 gray levels exactly"
+    )
+    log.info(message)
+    if scaling == "wrapped":
+        warnings.warn(
+            message + ". This is the 2016 code's uint8 wrap-around.", UserWarning, stacklevel=2
+        )
+    return ExperienceSet(episodes, pixel_scaling=scaling, extras=extras)
+
+
+def _actions_and_rewards(source: _Source, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
+    """``D_a`` and ``D_r``, checked: one integer action id and one finite number per tuple."""
     actions = source.load("D_a")
     n = len(actions) if actions.ndim else 0
     for stem, shape in (("D_a", (n,)), ("D_r", (n,))):
@@ -275,29 +311,21 @@ def load_2016_layout(
             f"{source.where('D_r')}: rewards must be numbers, got {rewards.dtype}"
         )
     _check_finite(rewards.astype(np.float64), source.where("D_r"), "D_r")
-    names_s, s = _frames_2016(source.load("D_s"), source.where("D_s"), n, pixel_scaling)
-    names_sp, sp = _frames_2016(
-        source.load("D_s_prime"), source.where("D_s_prime"), n, pixel_scaling
-    )
-    common = [name for name in names_s if name in names_sp]
-    if not common:
-        raise ExperienceFormatError(
-            f"{path}: D_s carries the {names_s[0]!r} scaling but D_s_prime the {names_sp[0]!r} "
-            "scaling; both must use the same one"
-        )
-    scaling = common[0]
-    s, sp = s[:, 0], sp[:, 0]
-    q_predicted = source.load("q_predicted") if "q_predicted" in source.files else None
-    if q_predicted is not None and q_predicted.shape != (n,):
-        raise ExperienceFormatError(
-            f"{source.where('q_predicted')}: shape {q_predicted.shape}, expected ({n},)"
-        )
-    epsilon = source.load("kit_epsilon") if "kit_epsilon" in source.files else None
-    if epsilon is not None and epsilon.shape != (n,):
-        raise ExperienceFormatError(
-            f"{source.where('kit_epsilon')}: shape {epsilon.shape}, expected ({n},)"
-        )
-    lengths = _episode_lengths(source, s, sp, n, episode_length)
+    return actions, rewards
+
+
+def _per_tuple(source: _Source, stem: str, n: int) -> np.ndarray | None:
+    """An optional per-tuple array (``q_predicted``, ``kit_epsilon``), or None when absent."""
+    if stem not in source.files:
+        return None
+    values = source.load(stem)
+    if values.shape != (n,):
+        raise ExperienceFormatError(f"{source.where(stem)}: shape {values.shape}, expected ({n},)")
+    return values
+
+
+def _episodes(source, path, s, sp, actions, rewards, lengths, epsilon, q_predicted, n_actions):
+    """The tuples cut into episodes of ``lengths``; within one, s'_t must be s_{t+1}."""
     episodes = []
     start = 0
     for k, length in enumerate(lengths):
@@ -321,18 +349,7 @@ def load_2016_layout(
             )
         )
         start = stop
-    extras = {}
-    if "episode_r_history" in source.files:
-        extras["episode_r_history"] = source.load("episode_r_history")
-    message = f"{path}: pixels carry the {scaling!r} scaling ({PIXEL_SCALINGS[scaling]}); " + (
-        "converted to uint8 gray levels exactly"
-    )
-    log.info(message)
-    if scaling == "wrapped":
-        warnings.warn(
-            message + ". This is the 2016 code's uint8 wrap-around.", UserWarning, stacklevel=2
-        )
-    return ExperienceSet(episodes, pixel_scaling=scaling, extras=extras)
+    return episodes
 
 
 def _episode_lengths(

@@ -1,0 +1,97 @@
+"""Speed of the real TORCS as an SCR server through Python (environment/torcs), in one run.
+
+- text mode: lockstep steps/s per instance (one step = one sensor message
+  received and parsed to floats, one action sent; 10 physics steps of 2 ms);
+- pixel mode: 64x64 RGB frames/s per instance (the same step with the ``img``
+  field, decoded to a (64, 64, 3) array), each instance its own Xvfb.
+
+For 1 and 2 instances at once; each instance is driven by its own client
+process (so the clients do not share one GIL). Targets: >= 10,000 steps/s and
+>= 150 frames/s per instance.
+
+    python benchmarks/torcs.py [--seconds 5] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from environment.torcs import launcher as L
+
+BASE_PORT = 3600
+
+
+def _client(port: int, seconds: float, vision: bool, out: mp.Queue) -> None:
+    with L.ScrClient(port, timeout=30) as client:
+        fields = L.parse_message(client.identify(timeout=30))
+        for _ in range(50):  # warm-up
+            fields = L.parse_message(client.step(accel=0.5, gear=1))
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            steer = max(-1.0, min(1.0, (fields["angle"][0] - 0.5 * fields["trackPos"][0]) / 0.37))
+            fields = L.parse_message(client.step(accel=0.4, gear=1, steer=steer))
+            if vision and "img" not in fields:
+                raise RuntimeError("pixel mode sent no img")
+            n += 1
+        rate = n / (time.perf_counter() - t0)
+        client.step(meta=1)
+    out.put((port, rate))
+
+
+def measure(n: int, vision: bool, seconds: float) -> list[float]:
+    settings = L.TorcsSettings(vision=vision, action_timeout=5.0)
+    base = BASE_PORT + (100 if vision else 0)
+    with L.TorcsPool(n, base, settings) as pool:
+        out: mp.Queue = mp.get_context("fork").Queue()
+        procs = [
+            mp.get_context("fork").Process(target=_client, args=(p, seconds, vision, out))
+            for p in pool.ports
+        ]
+        for p in procs:
+            p.start()
+        rates = [out.get(timeout=seconds + 120)[1] for _ in procs]
+        for p in procs:
+            p.join(timeout=30)
+    return rates
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    try:
+        L.check_installed()
+    except L.TorcsNotInstalled as exc:
+        print(exc)
+        return 2
+    results = {"cpus": os.cpu_count(), "seconds": args.seconds}
+    modes = [("text", False, "steps/s", 10_000)]
+    if L.installed(vision=True):
+        modes.append(("pixel", True, "frames/s", 150))
+    print(f"{'mode':6} {'instances':>9} {'per instance':>24} {'total':>10}  target")
+    for name, vision, unit, target in modes:
+        for n in (1, 2):
+            rates = measure(n, vision, args.seconds)
+            results[f"{name}_{n}"] = rates
+            per = ", ".join(f"{r:,.0f}" for r in rates)
+            ok = "ok" if min(rates) >= target else "BELOW"
+            print(
+                f"{name:6} {n:9d} {per:>24} {sum(rates):10,.0f}  >= {target:,} {unit} per instance: {ok}",
+                flush=True,
+            )
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The kit's runner: executing notebooks, the report and the reference comparison."""

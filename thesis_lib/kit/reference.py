@@ -1,0 +1,157 @@
+"""Making the kit's own thesis-scale reference run (``data/reference/thesis/``).
+
+:func:`make_reference` copies a finished ``budget="thesis"`` run folder into the reference
+folder: the artefacts a report compares (:data:`KEPT_SUFFIXES`, less :data:`LEFT_OUT`), every
+executed notebook also as a self-contained page (:func:`notebook_page`), and the report of
+the run against itself. How a run is compared with it is :mod:`thesis_lib.kit.compare`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from thesis_lib.kit.compare import read_metadata
+from thesis_lib.kit.report import write_report
+from thesis_lib.paths import REFERENCE_DIR
+
+KEPT_SUFFIXES = (".png", ".csv", ".md", ".json", ".ipynb", ".gif", ".npy")
+"""The top-level files of a run folder a reference keeps: figures, tables, sidecars,
+executed notebooks (as HTML pages, :func:`notebook_page`), drive GIFs, logbooks and the
+best CNN and controller vectors."""
+
+
+LEFT_OUT = (
+    "checkpoints/ (GA checkpoints: their logbooks are exported as CSV)",
+    (
+        "rcnfq_online_checkpoint/ (agents, episode frames, fit checkpoints: the fits' "
+        "histories and the episodes' summaries are exported as CSV)"
+    ),
+    "experience_tuples/ (regenerable: notebook 03 writes them again)",
+    "variants/ (the exercises' runs)",
+    "*.pt (the best CNN is kept as its .npy vector)",
+    "REPORT.md and REPORT.html of the run (written again, comparing with nothing)",
+)
+
+
+def _fit_histories(run_dir: Path) -> list[dict[str, Any]]:
+    rows = []
+    for path in sorted((run_dir / "rcnfq_online_checkpoint" / "fits").glob("*/history.json")):
+        h = json.loads(path.read_text())
+        updates = set(h.get("target_updates", []))
+        for i, (train, val) in enumerate(zip(h["train_loss"], h["validation_loss"])):
+            rows.append(
+                {
+                    "fit": path.parent.name,
+                    "iteration": i,
+                    "train_loss": train,
+                    "validation_loss": val,
+                    "target_update": i in updates,
+                }
+            )
+    return rows
+
+
+def _episode_summaries(run_dir: Path) -> list[dict[str, Any]]:
+    rows = []
+    for path in sorted((run_dir / "rcnfq_online_checkpoint").glob("episode_*.json")):
+        e = json.loads(path.read_text())
+        parts = e.pop("reward_parts", {}) or {}
+        rows.append({**e, **{f"reward {k}": v for k, v in parts.items()}})
+    return rows
+
+
+def settled_progress(text: str) -> str:
+    """Stream text as a terminal shows it: of each line's carriage-return rewrites
+    (tqdm's progress updates) only the last remains. A notebook renders the stream the
+    same way, so an executed notebook's look is unchanged and its file much smaller."""
+
+    def shown(line: str) -> str:
+        return next((part for part in reversed(line.split("\r")) if part), "")
+
+    return "\n".join(shown(line) for line in text.split("\n"))
+
+
+_PAGE_STYLE = (
+    "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#1f2328}"
+    "pre{background:#f6f8fa;padding:6px;overflow-x:auto}img{max-width:100%}"
+    "table{border-collapse:collapse}td,th{border:1px solid #d0d7de;padding:2px 6px}"
+)
+
+
+def notebook_page(source: Path, target: Path) -> None:
+    """An executed notebook as one self-contained HTML page (code, text and every output,
+    images embedded), its progress bars settled (:func:`settled_progress`).
+
+    The reference keeps executed notebooks as pages, not ``.ipynb`` files: the kit's
+    notebooks are committed without outputs, and a page opens in any browser.
+    """
+    import nbformat
+    from nbconvert import HTMLExporter
+
+    notebook = nbformat.read(source, as_version=4)
+    for cell in notebook.cells:
+        for output in cell.get("outputs", []):
+            if output.get("output_type") == "stream":
+                output["text"] = settled_progress(output["text"])
+            gif = output.get("data", {}).pop("image/gif", None)
+            if gif is not None:  # nbconvert drops GIFs; keep the animation as an <img>
+                output["data"]["text/html"] = f"<img src='data:image/gif;base64,{gif}'>"
+    body, _ = HTMLExporter(template_name="basic").from_notebook_node(notebook)
+    target.write_text(
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{source.name}</title>"
+        f"<style>{_PAGE_STYLE}</style></head><body>\n{body}\n</body></html>\n"
+    )
+
+
+def make_reference(
+    run_dir: str | Path, out_dir: str | Path = REFERENCE_DIR, note: str = ""
+) -> list[Path]:
+    """Copy a finished ``budget="thesis"`` run folder into ``out_dir`` as the kit's reference.
+
+    Keeps the files of :data:`KEPT_SUFFIXES` (PNGs re-saved losslessly with the
+    smallest encoding, executed notebooks as pages, :func:`notebook_page`), exports the RC-NFQ fits' histories and the episodes'
+    summaries as ``rcnfq_fit_histories.csv`` and ``rcnfq_episodes.csv``, leaves
+    out :data:`LEFT_OUT`, adds ``note`` and the list of what was left out to
+    ``run_metadata.json`` and writes the reference's own REPORT. ``out_dir`` is
+    emptied first. Returns the files written.
+    """
+    import shutil
+
+    import pandas as pd
+    from PIL import Image
+
+    run_dir, out = Path(run_dir).resolve(), Path(out_dir).resolve()
+    meta = read_metadata(run_dir)
+    if meta.get("budget") != "thesis":
+        raise ValueError(
+            f"{run_dir} holds a {meta.get('budget')!r} run; the reference is a thesis-budget run"
+        )
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    for path in sorted(run_dir.iterdir()):
+        if not path.is_file() or path.suffix not in KEPT_SUFFIXES:
+            continue
+        if path.name in ("REPORT.md", "REPORT.html", "run_metadata.json"):
+            continue
+        if path.suffix == ".png":
+            with Image.open(path) as image:
+                image.save(out / path.name, optimize=True)
+        elif path.suffix == ".ipynb":
+            notebook_page(path, out / f"{path.stem}.html")
+        else:
+            shutil.copy2(path, out / path.name)
+    for name, rows in (
+        ("rcnfq_fit_histories.csv", _fit_histories(run_dir)),
+        ("rcnfq_episodes.csv", _episode_summaries(run_dir)),
+    ):
+        if rows:
+            pd.DataFrame(rows).to_csv(out / name, index=False)
+    for run in meta.get("notebooks", {}).values():
+        run["output"] = f"{Path(run['output']).stem}.html"
+    meta["reference"] = {"note": note, "left_out": list(LEFT_OUT)}
+    (out / "run_metadata.json").write_text(json.dumps(meta, indent=2) + "\n")
+    write_report(out, reference_dir=out)
+    return sorted(p for p in out.iterdir() if p.is_file())

@@ -1,0 +1,1 @@
+"""Algorithm 1, NEUROEVOLUTION (Section 4.2): the genetic algorithm (:mod:`.ga`, its\n:mod:`.hyperparameters` and :mod:`.checkpoints`) and the CNN compressor's objective of\nSection 7.2 (:mod:`.compressor`, evaluated by :mod:`.compressor_forward`)."""

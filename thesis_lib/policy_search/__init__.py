@@ -1,0 +1,1 @@
+"""Algorithm 2, POLICY-SEARCH-NEUROEVOLUTION (Sections 7.3-7.5): the CNN + RNN controller and\nits batched race evaluation (:mod:`.controller`), the Section 7.5 fitness\n(:mod:`.race_objective`) and evaluation over a server, ZeroMQ or SCR (:mod:`.remote`)."""

@@ -1,0 +1,1 @@
+"""Algorithm 3, RC-NFQ (Section 4.3, Chapter 8): hyperparameters and presets, the fit\n(:mod:`.fit`, :mod:`.history`, :mod:`.checkpoint`), acting (:mod:`.policy`), the online loop\n(:mod:`.online`), fits in worker processes (:mod:`.jobs`) and Tables 8.4/8.5's statistics\n(:mod:`.summaries`)."""

@@ -1,0 +1,374 @@
+"""Chapter 8's thesis items: for each table and figure, what decides its status, the
+verdict that states the numbers, and the call that saves it.
+
+Notebook 03 calls one function per item (or per pair drawn from the same runs);
+each reads the thesis's values from :mod:`thesis_lib.results.registry`, saves through
+:mod:`thesis_lib.results.artefacts`, and returns what it made so the notebook can show it.
+
+``scaled_down`` is the run's label when the run is smaller than the thesis's (the
+quick budget, or ``iteration_scale`` < 1), and None at the thesis's own scale.
+A scaled-down run can only show the pipeline, so its items are never
+"reproduced": they say "differs" and why.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from thesis_lib.results import artefacts
+from thesis_lib.experiments.chapter8 import SWEEP_LEARNING_RATES, beats_random, overfitting_pattern, sweep_name
+from thesis_lib.networks import QNetwork
+from thesis_lib.common.flat_params import parameter_count
+from thesis_lib.results.plots import rcnfq as plots
+from thesis_lib.rcnfq.history import FitHistory
+from thesis_lib.rcnfq.online import OnlineConfig
+from thesis_lib.results.registry import item
+from thesis_lib.results.tables import architecture, q_network_summary, table_4_2, table_8_3, table_8_4, table_8_5
+
+
+def _prefix(scaled_down: str | None, detail: str = "") -> str:
+    if scaled_down is None:
+        return ""
+    return f"{scaled_down}{' (' + detail + ')' if detail else ''}: "
+
+
+def save_networks(results: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Tables 8.1 and 8.2: reproduced when the parameter counts equal the thesis's."""
+    q_net = QNetwork()
+    trunk, total = parameter_count(q_net.trunk), parameter_count(q_net)
+    t81, t82 = architecture(q_net), q_network_summary(q_net)
+    for key, table, kit, field, what in (
+        ("Table 8.1", t81, trunk, "trunk_parameters", "trunk"),
+        ("Table 8.2", t82, total, "total_parameters", "Q-network"),
+    ):
+        thesis = item(key).thesis_values[field]
+        same = kit == thesis
+        artefacts.save_table(
+            key,
+            table,
+            results,
+            status="reproduced" if same else "differs",
+            verdict=f"The kit's {what} has {kit} parameters"
+            + (f", as {key}." if same else f"; {key} has {thesis}."),
+            values={field: kit},
+        )
+    return t81, t82
+
+
+def save_table_4_2(config: OnlineConfig, results: Path) -> pd.DataFrame:
+    """Table 4.2 is regenerated: the thesis's table lists symbols and meanings, no values."""
+    table = table_4_2(config.fit_hyperparameters(0), config, include_kit_settings=True)
+    artefacts.save_table(
+        "Table 4.2",
+        table,
+        results,
+        status="regenerated",
+        verdict="The thesis's Table 4.2 lists the eight symbols and what they mean, no values. "
+        "The values here are this run's (batch 1): γ = 0.99 comes from the 2016 code and "
+        "α_samples = 128 is Keras's default batch size, the kit's assumption; neither is "
+        "printed in the thesis.",
+    )
+    return table
+
+
+def save_figure_8_1(history: FitHistory, results: Path, scaled_down: str | None) -> Any:
+    """Figure 8.1 (batch 1): regenerated at the thesis's scale; the thesis prints no number."""
+    thesis = item("Figure 8.1").thesis_values
+    fig = plots.figure_8_1(history)
+    h = history
+    if scaled_down is not None:
+        verdict = (
+            f"{_prefix(scaled_down, f'{h.iterations_done} iterations on {h.n_train} tuples')}"
+            "shows the shape of a batch-1 fit only; the thesis's figure needs budget='thesis' "
+            f"({thesis['iterations']} iterations on 4500 tuples)."
+        )
+    else:
+        verdict = (
+            f"Batch 1 on the simulated robot ({h.iterations_done} iterations on {h.n_train} "
+            f"training tuples, Q̂ every {thesis['target_update_every']}): lowest validation loss "
+            f"{h.best_validation_loss:.3f} at iteration {h.best_iteration}, first "
+            f"{h.validation_loss[0]:.3f}, last {h.validation_loss[-1]:.3f}; the thesis prints no "
+            "number for this figure, compare the shapes."
+        )
+    status = "differs" if scaled_down is not None else "regenerated"
+    artefacts.save_figure(
+        "Figure 8.1", fig, results, status=status, verdict=verdict, values=_fit_values(h)
+    )
+    return fig
+
+
+def _fit_values(history: FitHistory, prefix: str = "") -> dict[str, Any]:
+    """A fit's key numbers for the report: its best validation loss and where, and the
+    first and last training and validation losses."""
+    h = history
+    return {
+        f"{prefix}best_validation_loss": h.best_validation_loss,
+        f"{prefix}best_iteration": h.best_iteration,
+        f"{prefix}iterations": h.iterations_done,
+        f"{prefix}train_loss_first_last": [h.train_loss[0], h.train_loss[-1]]
+        if h.train_loss
+        else [],
+        f"{prefix}validation_loss_first_last": (
+            [h.validation_loss[0], h.validation_loss[-1]] if h.validation_loss else []
+        ),
+    }
+
+
+def save_sweep(
+    sweep: dict[tuple[float, bool], FitHistory], results: Path, scaled_down: str | None
+) -> tuple[pd.DataFrame, Any]:
+    """Table 8.3 and Figure 8.2: the learning-rate x batch-mode sweep on batch 2.
+
+    Table 8.3 always differs (the loss scale follows the simulated robot's rewards);
+    its verdict gives both spreads and both best settings. Figure 8.2 is regenerated
+    at the thesis's scale.
+    """
+    table = table_8_3(sweep)
+    kit = table[["kit full-batch", "kit mini-batch"]].to_numpy(dtype=float)
+    thesis = item("Table 8.3").thesis_values
+    thesis_cells = {
+        (lr, mode == "full_batch"): loss
+        for mode in ("full_batch", "mini_batch")
+        for lr, loss in thesis[mode].items()
+    }
+    best = min(sweep, key=lambda k: sweep[k].best_validation_loss)
+    thesis_best = min(thesis_cells, key=thesis_cells.get)
+
+    def named(setting: tuple[float, bool]) -> str:
+        return f"η = {setting[0]:g} {'full' if setting[1] else 'mini'} batch"
+
+    any_fit = next(iter(sweep.values()))
+    lo, hi = np.nanmin(kit), np.nanmax(kit)
+    t_lo, t_hi = min(thesis_cells.values()), max(thesis_cells.values())
+    spans = (
+        f"the kit's best validation losses span {lo:.3f}-{hi:.3f} ({hi / lo - 1:.0%} apart), the "
+        f"thesis's {t_lo:.2f}-{t_hi:.2f} ({t_hi / t_lo - 1:.0%} apart); best: kit {named(best)}, "
+        f"thesis {named(thesis_best)}"
+    )
+    detail = f"{any_fit.iterations_done} iterations on {any_fit.n_train} tuples"
+    verdict83 = f"{_prefix(scaled_down, detail)}{spans}. " + (
+        "A thesis-budget run is needed even for the ranking."
+        if scaled_down is not None
+        else "The loss scale follows the simulated robot's rewards, so the values differ."
+    )
+    best_losses = {
+        f"{'full' if full else 'mini'} {lr:g}": sweep[(lr, full)].best_validation_loss
+        for lr, full in sorted(sweep)
+    }
+    artefacts.save_table(
+        "Table 8.3", table, results, status="differs", verdict=verdict83, values=best_losses
+    )
+    fig = plots.figure_8_2(sweep)
+    if scaled_down is not None:
+        verdict82 = (
+            f"{_prefix(scaled_down)}a handful of iterations per panel, too short to show the "
+            "thesis's smoother curves at low η."
+        )
+    else:
+        verdict82 = (
+            f"The {len(sweep)} learning curves regenerated on the simulated robot's batch 2 "
+            f"({detail} each, Q̂ every {any_fit.hyperparameters['target_update_every']}); "
+            "compare the noise of full vs mini batch with the thesis's panels."
+        )
+    status = "differs" if scaled_down is not None else "regenerated"
+    artefacts.save_figure(
+        "Figure 8.2",
+        fig,
+        results,
+        status=status,
+        verdict=verdict82,
+        values={"iterations": any_fit.iterations_done, **best_losses},
+    )
+    return table, fig
+
+
+def sweep_histories(side_histories: dict[str, FitHistory]) -> dict[tuple[float, bool], FitHistory]:
+    """The sweep's histories keyed by (learning rate, full batch)."""
+    return {
+        (lr, full): side_histories[sweep_name(lr, full)]
+        for lr in SWEEP_LEARNING_RATES
+        for full in (True, False)
+    }
+
+
+def save_batch_modes(
+    pairs: dict[str, tuple[FitHistory, FitHistory]], results: Path, scaled_down: str | None
+) -> tuple[pd.DataFrame, list[Any]]:
+    """Figures 8.3 and 8.4: ``pairs[key] = (full-batch, mini-batch)`` fits on one batch.
+
+    Reproduced when, at the thesis's scale, the mini-batch fit reaches the lower best
+    validation loss, as in both of the thesis's figures.
+    """
+    makers = {"Figure 8.3": plots.figure_8_3, "Figure 8.4": plots.figure_8_4}
+    rows, figures = [], []
+    for key, (full, mini) in pairs.items():
+        thesis = item(key).thesis_values
+        rows.append(
+            {
+                "figure": key,
+                "kit full best (loss, iteration)": (
+                    round(full.best_validation_loss, 3),
+                    full.best_iteration,
+                ),
+                "thesis full best": thesis["full_batch_best"],
+                "kit mini best": (round(mini.best_validation_loss, 3), mini.best_iteration),
+                "thesis mini best": thesis["mini_batch_best"],
+            }
+        )
+        winner = "mini" if mini.best_validation_loss < full.best_validation_loss else "full"
+        numbers = (
+            f"full {full.best_validation_loss:.3f} at iteration {full.best_iteration}, mini "
+            f"{mini.best_validation_loss:.3f} at {mini.best_iteration} (thesis full "
+            f"{thesis['full_batch_best'][0]} at {thesis['full_batch_best'][1]}, mini "
+            f"{thesis['mini_batch_best'][0]} at {thesis['mini_batch_best'][1]})"
+        )
+        if scaled_down is not None:
+            verdict = (
+                f"{_prefix(scaled_down, f'{full.iterations_done} iterations')}{numbers}; the "
+                "thesis's comparison needs budget='thesis'."
+            )
+        else:
+            verdict = (
+                f"{winner} batch reached the lower validation loss, "
+                f"{'as' if winner == 'mini' else 'unlike'} the thesis (mini lower): {numbers}."
+            )
+        fig = makers[key](full, mini)
+        status = "reproduced" if scaled_down is None and winner == "mini" else "differs"
+        values = {
+            "full_best": [full.best_validation_loss, full.best_iteration],
+            "mini_best": [mini.best_validation_loss, mini.best_iteration],
+        }
+        artefacts.save_figure(key, fig, results, status=status, verdict=verdict, values=values)
+        figures.append(fig)
+    return pd.DataFrame(rows), figures
+
+
+def save_rewards(
+    rewards: list[np.ndarray],
+    random_averages: list[float] | None,
+    results: Path,
+    scaled_down: str | None,
+) -> tuple[pd.DataFrame, Any]:
+    """Table 8.4 and Figure 8.5: reward per episode.
+
+    Reproduced only at the thesis's scale and only if the last episode's average
+    reward beats every random-policy (ε = 1) episode measured on the same world
+    (:func:`~thesis_lib.experiments.chapter8.beats_random`). ``random_averages`` None means the
+    data came from a robot the kit cannot run (a replay), so no baseline exists and
+    the items are "regenerated".
+    """
+    table = table_8_4(rewards)
+    kit = table["kit average reward"].to_numpy()[: len(rewards)]
+    thesis = ", ".join(f"{a:+.3f}" for a in item("Table 8.4").thesis_values["average_reward"])
+    shown = ", ".join(f"{a:+.3f}" for a in kit)
+    if random_averages is None:
+        better, baseline, status = (
+            None,
+            "no random policy can be measured on the robot that made this data",
+            "regenerated",
+        )
+    else:
+        better = beats_random(float(kit[-1]), random_averages)
+        baseline = (
+            f"the random policy earned {', '.join(f'{r:+.3f}' for r in random_averages)} in "
+            f"{len(random_averages)} fresh episodes of {len(rewards[-1])} steps"
+        )
+        status = "reproduced" if scaled_down is None and better else "differs"
+    ending = {None: "is not compared.", True: "beat them.", False: "did not beat them."}[better]
+    verdict = (
+        f"{_prefix(scaled_down, 'scaled fits')}average reward per step {shown} against the "
+        f"thesis's {thesis}; {baseline}; the last episode {ending}"
+    )
+    values = {"average_reward": [float(a) for a in kit]}
+    if random_averages is not None:
+        values["random_policy_average_reward"] = [float(r) for r in random_averages]
+    artefacts.save_table("Table 8.4", table, results, status=status, verdict=verdict, values=values)
+    fig = plots.figure_8_5(kit)
+    artefacts.save_figure("Figure 8.5", fig, results, status=status, verdict=verdict, values=values)
+    return table, fig
+
+
+def save_q_predictions(
+    summary: pd.DataFrame, results: Path, scaled_down: str | None
+) -> tuple[pd.DataFrame, Any]:
+    """Table 8.5 and Figure 8.6 from :func:`thesis_lib.rcnfq.summaries.q_prediction_summary`.
+
+    Both differ: the predicted Q values live on the simulated robot's reward scale.
+    The verdicts give the last episode's favourite action and the Q ranges beside
+    the thesis's.
+    """
+    table = table_8_5(summary)
+    thesis = item("Table 8.5").thesis_values
+    last = summary[summary["episode"] == summary["episode"].max()]
+    favourite = last.loc[last["action_count"].idxmax(), "action"]
+    thesis_last = thesis["action_count"][max(thesis["action_count"])]
+    thesis_favourite = thesis["actions"][int(np.argmax(thesis_last))]
+    verdict85 = (
+        f"{_prefix(scaled_down)}in the last episode the kit's robot chose '{favourite}' most "
+        f"often ({int(last['action_count'].max())} of {int(last['action_count'].sum())} steps; "
+        f"the thesis's chose '{thesis_favourite}', {max(thesis_last)} of {sum(thesis_last)}); "
+        "the predicted Q values live on the simulated robot's reward scale."
+    )
+    artefacts.save_table(
+        "Table 8.5",
+        table,
+        results,
+        status="differs",
+        verdict=verdict85,
+        values={
+            "last_episode_favourite": str(favourite),
+            "last_episode_favourite_count": int(last["action_count"].max()),
+        },
+    )
+    thesis_min = min(min(v) for v in thesis["min_q"].values())
+    thesis_max = max(max(v) for v in thesis["max_q"].values())
+    greedy = sorted(set(summary.dropna(subset=["mean"])["action"]))
+    verdict86 = (
+        f"{_prefix(scaled_down)}the kit's greedy steps chose {', '.join(greedy)} with predicted "
+        f"Q from {summary['min'].min():.2f} to {summary['max'].max():.2f} (thesis: all four "
+        f"actions, {thesis_min:.2f} to {thesis_max:.2f}); the ranges differ with the simulated "
+        "robot's rewards."
+    )
+    fig = plots.figure_8_6(summary)
+    artefacts.save_figure(
+        "Figure 8.6",
+        fig,
+        results,
+        status="differs",
+        verdict=verdict86,
+        values={
+            "greedy_actions": greedy,
+            "q_range": [float(summary["min"].min()), float(summary["max"].max())],
+        },
+    )
+    return table, fig
+
+
+def save_figure_8_7(
+    no_dropout: FitHistory, with_dropout: FitHistory, results: Path, scaled_down: str | None
+) -> Any:
+    """Figure 8.7: reproduced when, at the thesis's scale, the fit without dropout shows
+    the thesis's overfitting pattern (:func:`~thesis_lib.experiments.chapter8.overfitting_pattern`)
+    and its dropout-on twin on the same data and budget does not."""
+    overfits, numbers = overfitting_pattern(no_dropout)
+    twin_overfits, twin_numbers = overfitting_pattern(with_dropout)
+    detail = f"{no_dropout.iterations_done} iterations on {no_dropout.n_train} tuples"
+    verdict = (
+        f"{_prefix(scaled_down, detail)}without dropout, {numbers}: "
+        + (
+            "the thesis's overfitting pattern"
+            if overfits
+            else "not the thesis's overfitting pattern"
+        )
+        + f"; with dropout, {twin_numbers}"
+        + (" (the same pattern)." if twin_overfits else " (no such pattern).")
+    )
+    status = "reproduced" if scaled_down is None and overfits and not twin_overfits else "differs"
+    fig = plots.figure_8_7(no_dropout, with_dropout)
+    values = {**_fit_values(no_dropout, "no_dropout_"), **_fit_values(with_dropout, "dropout_")}
+    artefacts.save_figure("Figure 8.7", fig, results, status=status, verdict=verdict, values=values)
+    return fig

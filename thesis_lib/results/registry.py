@@ -1,0 +1,238 @@
+"""Registry of every table and figure in the thesis.
+
+Each :class:`Item` names the thesis number and caption, the notebook that
+regenerates it, the artefact file stem, and the thesis's own values where it
+reports numbers. Notebooks save artefacts through :mod:`thesis_lib.results.artefacts`
+using these keys, so file names cannot drift, and the report lists every item,
+marking the ones a run did not produce as missing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+NB_ENVIRONMENTS = "00_environments.ipynb"
+NB_CNN = "01_cnn_compressor_evolution.ipynb"
+NB_RNN = "02_rnn_controller_evolution.ipynb"
+NB_RCNFQ = "03_rcnfq.ipynb"
+
+
+@dataclass(frozen=True)
+class Item:
+    """One thesis table or figure."""
+
+    key: str
+    """Thesis number, e.g. ``"Table 7.1"`` or ``"Figure 8.1"``."""
+    caption: str
+    notebook: str
+    """The notebook in ``notebooks/`` that regenerates it."""
+    thesis_values: dict[str, Any] = field(default_factory=dict)
+    """Numbers the thesis reports for this item (empty where it reports none)."""
+
+    @property
+    def kind(self) -> Literal["table", "figure"]:
+        return "table" if self.key.startswith("Table") else "figure"
+
+    @property
+    def artefact(self) -> str:
+        """File stem, e.g. ``table_7_1`` -> ``table_7_1.csv`` / ``.md``; ``figure_7_2`` -> ``.png``."""
+        kind, number = self.key.split()
+        return f"{kind.lower()}_{number.replace('.', '_')}"
+
+    @property
+    def files(self) -> tuple[str, ...]:
+        if self.kind == "table":
+            return (f"{self.artefact}.csv", f"{self.artefact}.md")
+        return (f"{self.artefact}.png",)
+
+
+_ITEMS = [
+    Item("Table 4.1", "Hyperparameters for the NEUROEVOLUTION algorithm", NB_CNN),
+    Item("Table 4.2", "Hyperparameters for the RC-NFQ algorithm", NB_RCNFQ),
+    Item(
+        "Figure 5.1",
+        "Sample input images from the race-car simulator (full view, 64x64 grayscale)",
+        NB_ENVIRONMENTS,
+    ),
+    Item("Figure 5.2", "The two mirror-image training tracks", NB_ENVIRONMENTS),
+    Item(
+        "Figure 6.1",
+        "The robot and its environment (arena map with the robot's path)",
+        NB_ENVIRONMENTS,
+    ),
+    Item("Figure 6.2", "View from the robot camera as it turns right", NB_ENVIRONMENTS),
+    Item(
+        "Table 7.1", "Convolutional neural network configuration", NB_CNN, {"total_parameters": 993}
+    ),
+    Item("Figure 7.1", "Architecture of the convolutional neural network", NB_CNN),
+    Item(
+        "Figure 7.2",
+        "Fitness per generation by mutation probability (a: max, b: mean)",
+        NB_CNN,
+        {"best_fitness": 1.30, "best_mutpb": 0.20},
+    ),
+    Item(
+        "Figure 7.3", "Feature vectors as evolution advances, separating the input images", NB_CNN
+    ),
+    Item(
+        "Figure 7.4",
+        "Comparison of hyperparameter choices for evolving the RNN controller",
+        NB_RNN,
+        {
+            "mutpb=0.20,tournament=10": {
+                "best": 330.7,
+                "best_generation": 39,
+                "note": "330.1 already at generation 12",
+            },
+            "mutpb=0.02,tournament=2": {"best": 319.7, "fitness_at_generation_10": 283.1},
+            "mutpb=0.20,tournament=2": {
+                "best": 308.3,
+                "best_generation": 8,
+                "note": "collapsed to a max of 78.7 at generation 23",
+            },
+            "mutpb=0.02,tournament=10": {"note": "slightly below 0.02/2"},
+            "all": {"first_generation_above_250": "<= 10"},
+        },
+    ),
+    Item(
+        "Table 8.1",
+        "Convolutional neural network architecture (Q-network trunk)",
+        NB_RCNFQ,
+        {"trunk_parameters": 9264},
+    ),
+    Item("Table 8.2", "Q-network architecture", NB_RCNFQ, {"total_parameters": 305713}),
+    Item(
+        "Figure 8.1",
+        "NFQ training and validation loss between target updates, batch 1",
+        NB_RCNFQ,
+        {"iterations": 1000, "learning_rate": 1e-3, "target_update_every": 200},
+    ),
+    Item("Figure 8.2", "Learning curves by RMSprop learning rate, mini- vs full-batch", NB_RCNFQ),
+    Item(
+        "Table 8.3",
+        "Best validation loss for different RMSprop hyperparameters (batch 2)",
+        NB_RCNFQ,
+        {
+            "full_batch": {1e-3: 1.07, 2.5e-4: 1.03, 1e-4: 1.03, 2.5e-5: 1.00},
+            "mini_batch": {1e-3: 1.06, 2.5e-4: 1.06, 1e-4: 1.05, 2.5e-5: 1.07},
+        },
+    ),
+    Item(
+        "Figure 8.3",
+        "Learning curves, lr 2.5e-5, 400 iterations between updates, after episode 2",
+        NB_RCNFQ,
+        {"full_batch_best": (1.05, 759), "mini_batch_best": (1.02, 717)},
+    ),
+    Item(
+        "Figure 8.4",
+        "Learning curves, lr 2.5e-5, 400 iterations between updates, after episode 3",
+        NB_RCNFQ,
+        {"full_batch_best": (1.20, 770), "mini_batch_best": (1.12, 356)},
+    ),
+    Item(
+        "Table 8.4",
+        "Reward per episode",
+        NB_RCNFQ,
+        {
+            "average_reward": [-0.476, -0.226, -0.234, -0.122],
+            "total_reward": [-2381.5, -1131.1, -1171.7, -609.3],
+            "epsilon": [1.0, 0.5, 0.5, 0.2],
+        },
+    ),
+    Item(
+        "Figure 8.5",
+        "Average reward per episode",
+        NB_RCNFQ,
+        {"average_reward": [-0.476, -0.226, -0.234, -0.122]},
+    ),
+    Item(
+        "Table 8.5",
+        "Predicted action-values per episode",
+        NB_RCNFQ,
+        {
+            "action_count": {
+                1: [1296, 1214, 1214, 1276],
+                2: [629, 617, 3109, 645],
+                3: [648, 661, 3087, 604],
+                4: [286, 230, 4231, 253],
+            },
+            "mean_q": {
+                2: [-0.43, -0.47, -0.46, -0.49],
+                3: [-1.00, -1.05, -1.02, -1.09],
+                4: [-1.14, -1.13, -1.18, -1.20],
+            },
+            "min_q": {
+                2: [-1.72, -1.97, -1.76, -1.55],
+                3: [-1.81, -1.67, -1.72, -1.54],
+                4: [-1.75, -1.62, -2.19, -1.89],
+            },
+            "max_q": {
+                2: [1.12, 1.32, 1.23, 0.84],
+                3: [0.51, 0.27, 0.61, 0.01],
+                4: [0.65, 0.32, 0.62, 0.09],
+            },
+            "actions": ["forward", "backward", "left", "right"],
+        },
+    ),
+    Item("Figure 8.6", "Predicted Q-values (mean, minimum and maximum) per action taken", NB_RCNFQ),
+    Item("Figure 8.7", "NFQ without dropout, mini-batch RMSprop, lr 2.5e-4: overfitting", NB_RCNFQ),
+]
+
+REGISTRY: dict[str, Item] = {item.key: item for item in _ITEMS}
+
+
+def item(key: str) -> Item:
+    """Look up a registry item by its thesis number, e.g. ``item("Figure 7.2")``."""
+    try:
+        return REGISTRY[key]
+    except KeyError:
+        known = ", ".join(REGISTRY)
+        raise KeyError(f"{key!r} is not a thesis table or figure in the registry; known: {known}")
+
+
+def items_for(notebook: str) -> list[Item]:
+    """The items a notebook is responsible for, in thesis order."""
+    return [i for i in _ITEMS if i.notebook == notebook]
+
+
+def thesis_q_frame():
+    """Table 8.5's thesis numbers as a long ``pandas.DataFrame`` (episode, action, mean,
+    min, max, action_count); NaN where the thesis prints "-" (no greedy action)."""
+    import numpy as np
+    import pandas as pd
+
+    values = item("Table 8.5").thesis_values
+    rows = []
+    for episode, counts in values["action_count"].items():
+        for a, name in enumerate(values["actions"]):
+            has_q = episode in values["mean_q"]
+            rows.append(
+                {
+                    "episode": episode,
+                    "action": name,
+                    "mean": values["mean_q"][episode][a] if has_q else np.nan,
+                    "min": values["min_q"][episode][a] if has_q else np.nan,
+                    "max": values["max_q"][episode][a] if has_q else np.nan,
+                    "action_count": counts[a],
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def figure_7_4_thesis_rows() -> dict[tuple[float, int], tuple[str, str, str]]:
+    """Section 7.6.2 per (mutation probability, tournament size), as a comparison table
+    prints it: (best fitness, generation of the best, note); ``"-"`` where the thesis
+    gives no generation, and the note in place of a best it gives no number for."""
+    rows = {}
+    for name, values in item("Figure 7.4").thesis_values.items():
+        if not name.startswith("mutpb="):
+            continue
+        mutpb, tournament = (part.split("=")[1] for part in name.split(","))
+        note = values.get("note", "")
+        if "fitness_at_generation_10" in values:
+            note = f"{values['fitness_at_generation_10']} by generation 10"
+        best = str(values["best"]) if "best" in values else note
+        generation = str(values["best_generation"]) if "best_generation" in values else "-"
+        rows[(float(mutpb), int(tournament))] = (best, generation, note if "best" in values else "")
+    return rows
