@@ -24,7 +24,7 @@ from thesis_lib.policy_search.controller import (
     policy_search_neuroevolution,
 )
 from thesis_lib.policy_search.race_objective import race_fitness
-from thesis_lib.policy_search.remote import evaluate_controller_env
+from thesis_lib.policy_search.remote import ServedPolicyEvaluator, evaluate_controller_env
 
 SHORT = PolicyEvaluationConfig(episode_steps=12)
 
@@ -75,6 +75,18 @@ def test_fitness_is_the_minimum_over_the_two_tracks(cnn, controllers):
     assert np.abs(result.track_fitness[:, 0] - result.track_fitness[:, 1]).max() > 1e-6
     one_track = evaluate_population(controllers, cnn, SHORT.replace(tracks=("track_b",)))
     np.testing.assert_allclose(one_track.fitness, result.track_fitness[:, 1], atol=1e-9)
+
+
+def test_served_evaluator_over_two_servers_equals_batched(cnn, controllers):
+    """Two server sets race their shares in parallel threads; the fitness is the batched race's."""
+    with RaceServerPool(2, episode_steps=SHORT.episode_steps) as pool:
+        sets = [{track: client for track in SHORT.tracks} for client in pool.clients(timeout=10.0)]
+        served = ServedPolicyEvaluator(sets, cnn, SHORT)
+        fitness = served(controllers[:3])
+        assert sorted(served.last_infos) == [0, 1, 2]
+        with pytest.raises(ValueError, match="no env for track"):
+            ServedPolicyEvaluator([{"track_a": sets[0]["track_a"]}], cnn, SHORT)
+    np.testing.assert_array_equal(fitness, evaluate_population(controllers[:3], cnn, SHORT).fitness)
 
 
 def test_remote_server_evaluation_equals_batched(cnn, controllers):

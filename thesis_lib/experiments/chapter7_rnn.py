@@ -206,7 +206,20 @@ def run_configuration_grid(
         description=_describe,
         label=lambda key: f"{key[0]:.2f}/{key[1]}",
     )
-    evaluator = BatchedPolicyEvaluator(cnn, config)
+
+    def resume_here(evaluator, show: bool):
+        """A run in this process, resuming from its checkpoint, scored by ``evaluator``."""
+        return lambda run, checkpoint: policy_search_neuroevolution(
+            cnn,
+            run.hyperparameters,
+            config,
+            evaluator=evaluator,
+            checkpoint_path=checkpoint,
+            resume=True,
+            progress=show,
+            description=run.description,
+        )
+
     return run_sweep(
         runs,
         _grid_run,
@@ -216,25 +229,9 @@ def run_configuration_grid(
         bar_description="configuration grid",
         workers=workers,
         scheduler=scheduler,
-        run_here=lambda run, checkpoint: policy_search_neuroevolution(
-            cnn,
-            run.hyperparameters,
-            config,
-            evaluator=evaluator,
-            checkpoint_path=checkpoint,
-            resume=True,
-            progress=progress,
-            description=run.description,
-        ),
+        run_here=resume_here(BatchedPolicyEvaluator(cnn, config), progress),
         # runs the workers finished, read back from their checkpoints (no evaluation happens)
-        read_back=lambda run, checkpoint: policy_search_neuroevolution(
-            cnn,
-            run.hyperparameters,
-            config,
-            evaluator=_no_evaluation,
-            checkpoint_path=checkpoint,
-            resume=True,
-        ),
+        read_back=resume_here(_no_evaluation, False),
     )
 
 

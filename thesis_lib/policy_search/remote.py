@@ -14,6 +14,7 @@ TORCS servers, each one race per track with the same CNN, RNN and control mappin
 
 from __future__ import annotations
 
+import concurrent.futures
 from collections.abc import Sequence
 from typing import Any
 
@@ -119,3 +120,77 @@ def evaluate_controller_scr(
     finally:
         env.close()
     return {**info, "fitness": float(race_fitness(info))}
+
+
+def race_on_server(env: Any, weights: np.ndarray, cnn, config: PolicyEvaluationConfig, track: str):
+    """One race of one controller on a served env; returns its last ``info``.
+
+    An SCR server (:class:`~environment.race.scr.client.ScrRaceEnv`, the kit's or a real
+    TORCS) races its own track, so ``track`` only names it; a ZeroMQ client is told the
+    track to race."""
+    if isinstance(env, ScrRaceEnv):
+        obs, info = env.reset(seed=0)
+        return _drive(env, obs, info, weights, cnn, config)
+    return _run_episode(env, weights, cnn, config, track)
+
+
+class ServedPolicyEvaluator:
+    """Algorithm 2's J over race servers, one controller at a time per server set.
+
+    ``servers`` is a list of server sets, each a mapping ``{track: env}`` of one
+    Gymnasium env per track of ``config.tracks`` (two TORCS instances, one per
+    mirror-image track, each behind a :class:`~environment.race.scr.client.ScrRaceEnv`;
+    or one ZeroMQ client for both tracks). The sets work in parallel, one thread each,
+    as the thesis's 12 TORCS servers did; a set races its share of the population in
+    row order, each controller once per track, and a controller's fitness is its
+    minimum Section 7.5 fitness over the tracks. A row's fitness depends on that row
+    alone (every race restarts its server), so the GA's memo applies
+    (``deterministic``). A dead or silent server raises the env's ``ServerError`` /
+    ``ServerTimeout``.
+    """
+
+    deterministic = True
+
+    def __init__(
+        self,
+        servers: Sequence[dict[str, Any]],
+        cnn: CNNCompressor,
+        config: PolicyEvaluationConfig = PolicyEvaluationConfig(),
+    ) -> None:
+        if not servers:
+            raise ValueError("ServedPolicyEvaluator needs at least one server set")
+        for index, server_set in enumerate(servers):
+            missing = [t for t in config.tracks if t not in server_set]
+            if missing:
+                raise ValueError(f"server set {index} has no env for track(s) {missing}")
+        self.servers = list(servers)
+        self.cnn = prepare_cnn(cnn)
+        self.config = config
+        self.last_infos: dict[int, dict[str, dict]] = {}
+        """The last population's race ``info`` per row and track (distance, damage, ...)."""
+
+    def _serve(self, index: int, rows: list[tuple[int, np.ndarray]], out: np.ndarray) -> None:
+        server_set = self.servers[index]
+        for k, weights in rows:
+            infos = {
+                t: race_on_server(server_set[t], weights, self.cnn, self.config, t)
+                for t in self.config.tracks
+            }
+            self.last_infos[k] = infos
+            out[k] = min(float(race_fitness(info)) for info in infos.values())
+
+    def __call__(self, population: np.ndarray) -> np.ndarray:
+        pop = check_controllers(population)
+        out = np.full(pop.shape[0], np.nan)
+        self.last_infos = {}
+        n = len(self.servers)
+        shares = [[(k, pop[k]) for k in range(i, pop.shape[0], n)] for i in range(n)]
+        with (
+            torch_threads(self.config.threads),
+            concurrent.futures.ThreadPoolExecutor(n) as pool,
+        ):
+            for future in [
+                pool.submit(self._serve, i, share, out) for i, share in enumerate(shares)
+            ]:
+                future.result()  # re-raises a server's error
+        return out
