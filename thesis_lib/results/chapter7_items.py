@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from thesis_lib.results import artefacts
 from thesis_lib.networks import CNNCompressor
+from thesis_lib.results import artefacts
 from thesis_lib.results.plots.architecture import architecture_diagram
 from thesis_lib.results.plots.controller import figure_7_4
 from thesis_lib.results.plots.evolution import feature_scatter, fitness_by_mutation

@@ -19,15 +19,27 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from thesis_lib.results import artefacts
-from thesis_lib.experiments.chapter8 import SWEEP_LEARNING_RATES, beats_random, overfitting_pattern, sweep_name
-from thesis_lib.networks import QNetwork
 from thesis_lib.common.flat_params import parameter_count
-from thesis_lib.results.plots import rcnfq as plots
+from thesis_lib.experiments.chapter8 import (
+    SWEEP_LEARNING_RATES,
+    beats_random,
+    overfitting_pattern,
+    sweep_name,
+)
+from thesis_lib.networks import QNetwork
 from thesis_lib.rcnfq.history import FitHistory
 from thesis_lib.rcnfq.online import OnlineConfig
+from thesis_lib.results import artefacts
+from thesis_lib.results.plots import rcnfq as plots
 from thesis_lib.results.registry import item
-from thesis_lib.results.tables import architecture, q_network_summary, table_4_2, table_8_3, table_8_4, table_8_5
+from thesis_lib.results.tables import (
+    architecture,
+    q_network_summary,
+    table_4_2,
+    table_8_3,
+    table_8_4,
+    table_8_5,
+)
 
 
 def _prefix(scaled_down: str | None, detail: str = "") -> str:

@@ -22,9 +22,7 @@ from thesis_lib.networks import QNetwork
 from thesis_lib.neuroevolution.ga import run_summary
 from thesis_lib.rcnfq.hyperparameters import TABLE_4_2_SYMBOLS, RCNFQHyperparameters
 from thesis_lib.rcnfq.online import OnlineConfig
-from thesis_lib.results.registry import figure_7_4_thesis_rows
-from thesis_lib.results.registry import item
-from thesis_lib.results.registry import thesis_q_frame
+from thesis_lib.results.registry import figure_7_4_thesis_rows, item, thesis_q_frame
 
 ARCHITECTURE_COLUMNS = [
     "Layer",
@@ -193,7 +191,6 @@ def table_4_2(
     """
     from dataclasses import fields
 
-
     hp = hyperparameters if hyperparameters is not None else RCNFQHyperparameters()
     online = online_config if online_config is not None else OnlineConfig()
 
@@ -261,7 +258,6 @@ def table_8_4(rewards_per_episode: list) -> pd.DataFrame:
     kit's episodes are shorter.
     """
     import numpy as np
-
 
     thesis = item("Table 8.4").thesis_values
     n = max(len(rewards_per_episode), len(thesis["average_reward"]))

@@ -23,8 +23,8 @@ import pandas as pd
 from matplotlib import animation
 from matplotlib.figure import Figure
 
-from thesis_lib.results.plots.evolution import fitness_panels
 from environment.race.figures import figure_5_2
+from thesis_lib.results.plots.evolution import fitness_panels
 
 
 def figure_7_4(

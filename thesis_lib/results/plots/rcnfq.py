@@ -23,8 +23,8 @@ from matplotlib.figure import Figure
 
 from environment.robot.figures import plot_arena
 from environment.robot.robot import ACTION_NAMES
-from thesis_lib.results.registry import item, thesis_q_frame
 from thesis_lib.rcnfq.online import replay_poses
+from thesis_lib.results.registry import item, thesis_q_frame
 
 TRAIN_COLOR = "tab:blue"
 VALIDATION_COLOR = "tab:green"
