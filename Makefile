@@ -50,3 +50,11 @@ lab: $(STAMP)
 
 clean-results:
 	rm -rf results
+
+# The real TORCS 1.3.7 as an SCR server (environment/torcs/README.md): Debian's packages
+# (the apt step needs root; a non-root user runs `sudo environment/torcs/install.sh --system`
+# once, then `make torcs`), the kit's robot and pixel hook, and the user-level folders in
+# $$THESIS_KIT_TORCS_HOME (default ~/.cache/thesis-kit/torcs). Idempotent.
+.PHONY: torcs
+torcs:
+	PYTHON=$(PYTHON) bash environment/torcs/install.sh

@@ -9,6 +9,10 @@ For 1 and 2 instances at once; each instance is driven by its own client
 process (so the clients do not share one GIL). Targets: >= 10,000 steps/s and
 >= 150 frames/s per instance.
 
+- ScrRaceEnv in vision mode (the kit's Gymnasium client, 9 ticks per step):
+  ticks/s with the ``img`` group read by numpy (now) and by per-value Python
+  floats (before), in alternating rounds on the same instance, and their ratio.
+
     python benchmarks/torcs.py [--seconds 5] [--json out.json]
 """
 
@@ -24,6 +28,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from environment.race.scr import client as scr_client
+from environment.race.scr.protocol import parse_groups
 from environment.torcs import launcher as L
 
 BASE_PORT = 3600
@@ -63,6 +69,40 @@ def measure(n: int, vision: bool, seconds: float) -> list[float]:
     return rates
 
 
+def _env_rate(env: scr_client.ScrRaceEnv, seconds: float) -> float:
+    _, info = env.reset()
+    ticks, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        s = info["sensors"]
+        steer = max(-1.0, min(1.0, (s["angle"] - 0.5 * s["trackPos"]) / 0.37))
+        _, _, _, truncated, info = env.step([steer, 0.4])
+        ticks += env.ticks_per_step
+        if truncated:
+            _, info = env.reset()
+    return ticks / (time.perf_counter() - t0)
+
+
+def measure_env_vision(seconds: float, rounds: int = 3) -> dict[str, float]:
+    """ScrRaceEnv(vision=True) ticks/s, img by numpy against per-value floats (alternating)."""
+    fast_parse = scr_client._parse_fields
+    rates: dict[str, list[float]] = {"numpy": [], "floats": []}
+    settings = L.TorcsSettings(vision=True, action_timeout=5.0)
+    port = BASE_PORT + 200
+    with L.TorcsInstance(port, settings):
+        env = scr_client.ScrRaceEnv(port=port, vision=True, timeout=30)
+        try:
+            for _ in range(rounds):
+                for name in ("numpy", "floats"):
+                    scr_client._parse_fields = (
+                        fast_parse if name == "numpy" else (lambda text: parse_groups(text)[0])
+                    )
+                    rates[name].append(_env_rate(env, seconds / rounds))
+        finally:
+            scr_client._parse_fields = fast_parse
+            env.close()
+    return {name: sum(r) / len(r) for name, r in rates.items()}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=5.0)
@@ -88,6 +128,14 @@ def main() -> int:
                 f"{name:6} {n:9d} {per:>24} {sum(rates):10,.0f}  >= {target:,} {unit} per instance: {ok}",
                 flush=True,
             )
+    if L.installed(vision=True):
+        env = measure_env_vision(args.seconds * 2)
+        results["scr_env_vision_ticks"] = env
+        print(
+            f"ScrRaceEnv vision: {env['numpy']:,.0f} ticks/s with img read by numpy, "
+            f"{env['floats']:,.0f} with per-value floats: {env['numpy'] / env['floats']:.2f}x",
+            flush=True,
+        )
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     return 0

@@ -6,16 +6,25 @@ import json
 import nbformat
 import pytest
 
-from thesis_lib.kit.notebooks import NotebookFailed, discover, run_notebook, run_notebooks
+from thesis_lib.kit.notebooks import (
+    NotebookFailed,
+    discover,
+    missing_requirement,
+    run_notebook,
+    run_notebooks,
+)
 
 
-@pytest.mark.long_running(seconds=227)
+@pytest.mark.long_running(seconds=320)
 def test_every_notebook_runs_at_the_quick_budget_and_its_report_lists_every_item(tmp_path):
     """One test, not two sharing a fixture: under xdist a session fixture runs once per
-    worker, so two tests reading it could execute the four notebooks twice."""
+    worker, so two tests reading it could execute the notebooks twice. A notebook whose
+    requirement this machine lacks (notebook 04 without TORCS) is skipped and its items
+    are reported as not run."""
     runs = run_notebooks("quick", seed=0, results_root=tmp_path)
     results_dir = tmp_path / "quick"
-    assert [r.notebook for r in runs] == [p.name for p in discover()]
+    runnable = [p.name for p in discover() if missing_requirement(p) is None]
+    assert [r.notebook for r in runs] == runnable
     for run in runs:
         executed = json.loads((results_dir / run.notebook).read_text())
         errors = [
@@ -28,7 +37,8 @@ def test_every_notebook_runs_at_the_quick_budget_and_its_report_lists_every_item
     meta = json.loads((results_dir / "run_metadata.json").read_text())
     assert meta["budget"] == "quick" and set(meta["notebooks"]) == {r.notebook for r in runs}
     assert meta["cpu"]["torch_dispatch"] and meta["cpu_model"]
-    _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir)
+    assert set(meta["skipped"]) == {p.name for p in discover()} - set(runnable)
+    _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir, runnable)
 
 
 def _text(value):
@@ -78,8 +88,9 @@ def test_notebook_over_its_time_limit_is_stopped(tmp_path):
         run_notebook(nb, "quick", 0, tmp_path / "out", timeout_s=20)
 
 
-def _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir):
-    """Issue 7: the quick run produces every registry item, and no figure is blank."""
+def _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir, runnable):
+    """Issue 7: the quick run produces every registry item of the notebooks that ran (the
+    others' are listed as not run), and no figure is blank."""
     import numpy as np
     from PIL import Image
 
@@ -90,6 +101,9 @@ def _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir):
     assert (results_dir / "REPORT.html").exists()
     for entry in REGISTRY.values():
         assert f"## {entry.key}." in report
+        if entry.notebook not in runnable:
+            assert not any((results_dir / name).exists() for name in entry.files)
+            continue
         for name in entry.files:
             assert (results_dir / name).exists(), f"{entry.key}: {name} was not produced"
         if entry.kind == "figure":

@@ -66,6 +66,36 @@ RNN_EVOLUTION: Mapping[str, Mapping[str, Any]] = {
 }
 """Notebook 02: the GA of each controller run and the length of its races (control steps)."""
 
+TORCS: Mapping[str, Mapping[str, Any]] = {
+    "quick": {
+        "capture_span": 300.0,
+        "cnn_population": 16,
+        "cnn_generations": 4,
+        "cnn_mutation_probabilities": (0.05, 0.20),
+        "population_size": 10,
+        "generations": 2,
+        "episode_steps": 30,
+        "server_sets": 1,
+    },
+    "thesis": {
+        "capture_span": None,
+        "cnn_population": _CNN.population_size,
+        "cnn_generations": _CNN.generations,
+        "cnn_mutation_probabilities": (0.05, 0.10, 0.20, 0.30, 0.40, 0.50),
+        "population_size": 24,
+        "generations": 12,
+        "episode_steps": 150,
+        "server_sets": 2,
+    },
+}
+"""Notebook 04 (Chapter 7 on TORCS): the metres of each lap the 40 training frames sample
+(None: the whole lap, as Section 7.2); Algorithm 1's GA on them (one seed, the
+mutation probabilities of Section 7.6.1); Algorithm 2's GA on TORCS (Section 7.6.2's
+best setting, 0.20 / 10) with its races' control steps and the TORCS server sets
+racing in parallel. Its thesis budget is the one that fits about an hour on 2 cores;
+the thesis's own scale (population 96, 100 generations, 500-step races) runs with
+``torcs_scale="thesis"`` on a Dask cluster of TORCS workers (notebook 04)."""
+
 
 RCNFQ: Mapping[str, Mapping[str, Any]] = {
     "quick": {

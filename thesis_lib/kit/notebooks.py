@@ -26,6 +26,7 @@ from thesis_lib.common.cpu import cpu_description, cpu_model
 from thesis_lib.experiments.budgets import BUDGET_NAMES
 from thesis_lib.kit.report import write_report
 from thesis_lib.paths import KIT_ROOT, NOTEBOOKS_DIR, RESULTS_ROOT
+from thesis_lib.policy_search.torcs import torcs_available
 from thesis_lib.results.registry import items_for
 
 DEFAULT_TIMEOUT_S = {"quick": 20 * 60, "thesis": 12 * 60 * 60}
@@ -53,6 +54,29 @@ def discover(notebooks_dir: Path = NOTEBOOKS_DIR) -> list[Path]:
     """Notebooks named ``NN_*.ipynb``, in numeric order."""
     found = [p for p in Path(notebooks_dir).glob("*.ipynb") if _NUMBERED.match(p.name)]
     return sorted(found, key=lambda p: (int(_NUMBERED.match(p.name).group(1)), p.name))
+
+
+REQUIREMENTS = {
+    "torcs": (
+        lambda: torcs_available(vision=True),
+        (
+            "TORCS is not installed on this machine; `make torcs` installs it "
+            "(environment/torcs/README.md), then run this notebook again"
+        ),
+    )
+}
+"""What a notebook may declare it needs (``metadata.thesis_kit.requires``): a check, and
+what a report says when the check fails."""
+
+
+def missing_requirement(notebook: Path) -> str | None:
+    """Why ``notebook`` cannot run on this machine, or None when it can."""
+    meta = json.loads(Path(notebook).read_text()).get("metadata", {}).get("thesis_kit", {})
+    for need in meta.get("requires", []):
+        check, reason = REQUIREMENTS[need]
+        if not check():
+            return reason
+    return None
 
 
 def takes_parameter(notebook: Path, name: str) -> bool:
@@ -198,6 +222,11 @@ def run_notebooks(
     total = len(notebooks)
     try:
         for index, notebook in enumerate(notebooks, start=1):
+            reason = missing_requirement(notebook)
+            if reason:
+                print(f"[{index}/{total}] {notebook.name} not run: {reason}", flush=True)
+                _write_metadata(results_dir, budget, seed, runs, {notebook.name: reason})
+                continue
             print(
                 f"[{index}/{total}] {notebook.name} (budget={budget}, seed={seed}) ...", flush=True
             )
@@ -206,7 +235,7 @@ def run_notebooks(
             )
             runs.append(run)
             print(f"[{index}/{total}] {notebook.name} done in {run.seconds:.1f} s", flush=True)
-            _write_metadata(results_dir, budget, seed, runs)
+            _write_metadata(results_dir, budget, seed, runs, {})
     finally:
         # Also after a failure: the report then lists what the run did not produce.
         if write_summary:
@@ -228,14 +257,23 @@ def _report(results_dir: Path) -> None:
         print("Missing from this run: " + ", ".join(missing), flush=True)
 
 
-def _write_metadata(results_dir: Path, budget: str, seed: int, runs: list[NotebookRun]) -> None:
+def _write_metadata(
+    results_dir: Path, budget: str, seed: int, runs: list[NotebookRun], skipped: dict[str, str]
+) -> None:
+    """``run_metadata.json``: the machine, and per notebook its wall time and commit, or
+    (``skipped``) why it did not run."""
+    results_dir.mkdir(parents=True, exist_ok=True)
     meta_path = results_dir / "run_metadata.json"
-    previous = {}
+    previous, not_run = {}, {}
     if meta_path.exists():
         try:
-            previous = json.loads(meta_path.read_text()).get("notebooks", {})
+            stored = json.loads(meta_path.read_text())
+            previous, not_run = stored.get("notebooks", {}), stored.get("skipped", {})
         except ValueError:
-            previous = {}
+            previous, not_run = {}, {}
+    not_run.update(skipped)
+    for r in runs:
+        not_run.pop(r.notebook, None)
     commit = kit_commit()
     previous.update(
         {
@@ -257,6 +295,7 @@ def _write_metadata(results_dir: Path, budget: str, seed: int, runs: list[Notebo
         "cpu_model": cpu_model(),
         "cpu": cpu_description(),
         "notebooks": previous,
+        "skipped": not_run,
     }
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
 

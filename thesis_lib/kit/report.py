@@ -48,12 +48,14 @@ STATUS_LABEL = {
     "differs": "differs",
     "regenerated": "regenerated (no thesis number to compare)",
     "missing": "MISSING: the run did not produce this item",
+    "not run": "not run: its notebook needs what this machine lacks",
 }
 STATUS_COLOUR = {
     "reproduced": "#1a7f37",
     "differs": "#9a6700",
     "regenerated": "#0550ae",
     "missing": "#cf222e",
+    "not run": "#57606a",
 }
 
 
@@ -69,7 +71,7 @@ class ItemResult:
 
     @property
     def produced(self) -> bool:
-        return self.status != "missing"
+        return self.status not in ("missing", "not run")
 
 
 def collect(results_dir: Path, reference_dir: Path | None = None) -> list[ItemResult]:
@@ -89,7 +91,12 @@ def collect(results_dir: Path, reference_dir: Path | None = None) -> list[ItemRe
             )
         else:
             absent = [f.name for f in files + [sidecar] if not f.exists()]
-            result = ItemResult(entry, "missing", f"not found: {', '.join(absent)}", files)
+            skipped = run_meta.get("skipped", {}).get(entry.notebook)
+            result = (
+                ItemResult(entry, "not run", skipped, files)
+                if skipped
+                else ItemResult(entry, "missing", f"not found: {', '.join(absent)}", files)
+            )
         if reference_dir is not None:
             ref = compare.read_sidecar(reference_dir, entry)
             result.reference_values = (ref or {}).get("values") if ref else None
@@ -114,7 +121,7 @@ def _columns(r: ItemResult) -> tuple[str, str, str, str]:
     else:
         ref = _short(compare.format_values(r.reference_values)) or "(file)"
         match = str(r.match)
-    this = "—" if r.status == "missing" else _short(compare.format_values(r.values)) or "(file)"
+    this = "—" if not r.produced else _short(compare.format_values(r.values)) or "(file)"
     return thesis, ref, this, match
 
 
@@ -203,7 +210,9 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
         _, ref, this, match = _columns(r)
         lines += ["", f"Reference run: {ref}. This run: {this}. Match: **{match}**."]
         lines.append("")
-        if r.status == "missing":
+        if r.status == "not run":
+            lines.append(f"**Not run.** {r.verdict}")
+        elif r.status == "missing":
             lines.append(f'<span style="color:red">**Missing.** Run `{r.item.notebook}`.</span>')
         elif r.item.kind == "table":
             lines.append(to_markdown(pd.read_csv(r.files[0])))
@@ -280,7 +289,9 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
         parts.append(
             f"<p>Reference run: {esc(ref)}. This run: {esc(this)}. Match: <b>{esc(match)}</b>.</p>"
         )
-        if r.status == "missing":
+        if r.status == "not run":
+            parts.append(f"<p><b>Not run.</b> {esc(r.verdict)}</p>")
+        elif r.status == "missing":
             parts.append(f"<p class='missing'>Missing. Run {esc(r.item.notebook)}.</p>")
         elif r.item.kind == "table":
             parts.append(pd.read_csv(r.files[0]).to_html(index=False, na_rep="", border=0))

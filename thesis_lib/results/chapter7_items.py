@@ -86,8 +86,9 @@ def save_figure_7_2(
     results: Path,
     scaled_down: str | None,
     note: str = "",
+    key: str = "Figure 7.2",
 ) -> Any:
-    """Figure 7.2 from the mutation sweeps by seed (:func:`thesis_lib.results.tables.sweep_summary`).
+    """Figure 7.2 (or ``key``, e.g. its TORCS twin) from the mutation sweeps by seed (:func:`thesis_lib.results.tables.sweep_summary`).
 
     At the thesis's scale it is reproduced when the best run of ``seed`` reaches
     1.25 (the thesis reports 1.30); the verdict also gives the seeds' spread at the
@@ -95,7 +96,7 @@ def save_figure_7_2(
     with the mutation probability (Section 7.7). ``note`` is appended (e.g. that the
     images were synthetic stand-ins).
     """
-    thesis = item("Figure 7.2").thesis_values
+    thesis = item(key).thesis_values
     thesis_best, thesis_mutpb = thesis["best_fitness"], thesis["best_mutpb"]
     seeds = list(sweeps)
     frames = {p: [sweeps[s][p].logbook_frame() for s in seeds] for p in sweeps[seeds[0]]}
@@ -140,7 +141,7 @@ def save_figure_7_2(
             "under the published objective)."
         )
     verdict += f" {note}" if note else ""
-    artefacts.save_figure("Figure 7.2", fig, results, status=status, verdict=verdict, values=values)
+    artefacts.save_figure(key, fig, results, status=status, verdict=verdict, values=values)
     return fig
 
 
@@ -151,8 +152,9 @@ def save_figure_7_3(
     mutation_probability: float,
     results: Path,
     scaled_down: str | None,
+    key: str = "Figure 7.3",
 ) -> tuple[Any, str]:
-    """Figure 7.3: the best individual's features at a few generations. Reproduced when,
+    """Figure 7.3 (or ``key``): the best individual's features at a few generations. Reproduced when,
     at the thesis's scale, both the fitness and the mean pairwise feature distance
     grow from the first shown generation to the last ("progressively become better
     separated")."""
@@ -164,7 +166,7 @@ def save_figure_7_3(
         features,
         labels=labels,
         fitness_by_generation=fitness_at,
-        title=f"Figure 7.3 (mutation probability {mutation_probability:.2f})",
+        title=f"{key} (mutation probability {mutation_probability:.2f})",
     )
     spread = {
         g: float(np.mean(np.linalg.norm(f[:, None] - f[None], axis=-1)))
@@ -184,7 +186,7 @@ def save_figure_7_3(
         "fitness": [fitness_at[g] for g in shown],
         "mean_feature_distance": [spread[g] for g in shown],
     }
-    artefacts.save_figure("Figure 7.3", fig, results, status=status, verdict=verdict, values=values)
+    artefacts.save_figure(key, fig, results, status=status, verdict=verdict, values=values)
     return fig, verdict
 
 
@@ -194,15 +196,16 @@ def save_figure_7_4(
     threshold: float,
     results: Path,
     scaled_down: str | None,
+    key: str = "Figure 7.4",
 ) -> tuple[Any, str]:
-    """Figure 7.4: the RNN controller's fitness per generation for each (α3, α1).
+    """Figure 7.4 (or ``key``): the RNN controller's fitness per generation for each (α3, α1).
 
     At the thesis's scale it is reproduced when the best configuration is one of the
     thesis's two best (0.20/10 or 0.02/2) and reaches 80 % of the built-in driver's
     fitness on the same world (the thesis's own best values exceed what a strict
     10 km/h limit allows, so the driver is the yardstick).
     """
-    thesis = item("Figure 7.4").thesis_values
+    thesis = item(key).thesis_values
     thesis_best = {
         key: thesis[f"mutpb={key[0]:.2f},tournament={key[1]}"]["best"]
         for key in runs
@@ -236,5 +239,5 @@ def save_figure_7_4(
         "driver": driver_fitness,
         **{f"best {a:.2f}/{t}": r.best_fitness for (a, t), r in sorted(runs.items())},
     }
-    artefacts.save_figure("Figure 7.4", fig, results, status=status, verdict=verdict, values=values)
+    artefacts.save_figure(key, fig, results, status=status, verdict=verdict, values=values)
     return fig, verdict

@@ -9,6 +9,7 @@ marking the ones a run did not produce as missing.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -16,6 +17,7 @@ NB_ENVIRONMENTS = "00_environments.ipynb"
 NB_CNN = "01_cnn_compressor_evolution.ipynb"
 NB_RNN = "02_rnn_controller_evolution.ipynb"
 NB_RCNFQ = "03_rcnfq.ipynb"
+NB_TORCS = "04_chapter7_on_torcs.ipynb"
 
 
 @dataclass(frozen=True)
@@ -23,7 +25,9 @@ class Item:
     """One thesis table or figure."""
 
     key: str
-    """Thesis number, e.g. ``"Table 7.1"`` or ``"Figure 8.1"``."""
+    """Thesis number, e.g. ``"Table 7.1"`` or ``"Figure 8.1"``; a kit item made another way
+    names it after the number, e.g. ``"Figure 7.4 (TORCS)"``, and an item the thesis has no
+    number for starts with "Kit table" or "Kit figure"."""
     caption: str
     notebook: str
     """The notebook in ``notebooks/`` that regenerates it."""
@@ -32,13 +36,14 @@ class Item:
 
     @property
     def kind(self) -> Literal["table", "figure"]:
-        return "table" if self.key.startswith("Table") else "figure"
+        return "table" if "table" in re.findall(r"[a-z]+", self.key.lower())[:2] else "figure"
 
     @property
     def artefact(self) -> str:
-        """File stem, e.g. ``table_7_1`` -> ``table_7_1.csv`` / ``.md``; ``figure_7_2`` -> ``.png``."""
-        kind, number = self.key.split()
-        return f"{kind.lower()}_{number.replace('.', '_')}"
+        """File stem, e.g. ``table_7_1`` -> ``table_7_1.csv`` / ``.md``; ``figure_7_2`` -> ``.png``;
+        ``"Figure 7.4 (TORCS)"`` -> ``figure_7_4_torcs``; ``"Kit table: transfer (TORCS)"`` ->
+        ``kit_table_transfer_torcs``."""
+        return "_".join(re.findall(r"[a-z0-9]+", self.key.lower()))
 
     @property
     def files(self) -> tuple[str, ...]:
@@ -177,6 +182,37 @@ _ITEMS = [
     ),
     Item("Figure 8.6", "Predicted Q-values (mean, minimum and maximum) per action taken", NB_RCNFQ),
     Item("Figure 8.7", "NFQ without dropout, mini-batch RMSprop, lr 2.5e-4: overfitting", NB_RCNFQ),
+    # Chapter 7 on the real TORCS 1.3.7 (notebook 04; environment/torcs/README.md)
+    Item(
+        "Figure 5.1 (TORCS)",
+        "A driver's-view frame from TORCS's renderer before and after preprocessing",
+        NB_TORCS,
+    ),
+    Item("Figure 5.2 (TORCS)", "The two mirror-image training tracks on TORCS", NB_TORCS),
+    Item(
+        "Figure 7.2 (TORCS)",
+        "Compressor fitness per generation by mutation probability, on 40 TORCS frames",
+        NB_TORCS,
+        {"best_fitness": 1.30, "best_mutpb": 0.20},
+    ),
+    Item("Figure 7.3 (TORCS)", "Feature vectors separating the 40 TORCS frames", NB_TORCS),
+    Item(
+        "Figure 7.4 (TORCS)",
+        "RNN controller evolved on TORCS: fitness per generation",
+        NB_TORCS,
+        {"mutpb=0.20,tournament=10": {"best": 330.7, "best_generation": 39}},
+    ),
+    Item(
+        "Kit table: transfer (TORCS)",
+        "Controllers evolved in one world, raced in the other (kit simulator and TORCS)",
+        NB_TORCS,
+    ),
+    Item(
+        "Kit table: Section 7.5 scale (TORCS)",
+        "Section 7.5's fitness of TORCS drivers under the readings of its race length",
+        NB_TORCS,
+        {"best_fitness": 330.7},
+    ),
 ]
 
 REGISTRY: dict[str, Item] = {item.key: item for item in _ITEMS}

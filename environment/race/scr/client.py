@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import socket
 import time
+import warnings
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
@@ -72,6 +73,9 @@ IMAGE_SHAPE = (64, 64, 3)
 
 IDENTIFY_EVERY = 1.0
 """Seconds between repeated ``init`` messages while the server has not answered."""
+
+_INT_LIMIT = 1 << 62
+"""Integers of the img field read as int64 only within this (numpy saturates at 2**63)."""
 
 UPSHIFT_RPM, DOWNSHIFT_RPM = 7000.0, 3000.0
 """Engine speeds at which the client's gearbox shifts (a real TORCS needs a gear)."""
@@ -137,7 +141,7 @@ def parse_sensors(text: str, where: str) -> dict[str, Any]:
 
     Raises :class:`ServerError` naming ``where`` when a field of
     :data:`SENSOR_SIZES` is missing or has the wrong size; unknown fields are kept."""
-    fields, _ = parse_groups(text)
+    fields = _parse_fields(text)
     missing = sorted(set(SENSOR_SIZES) - set(fields))
     wrong = sorted(k for k, n in SENSOR_SIZES.items() if k in fields and len(fields[k]) != n)
     if missing or wrong:
@@ -156,7 +160,52 @@ def parse_sensors(text: str, where: str) -> dict[str, Any]:
     return out
 
 
-def _image(values: list[float], where: str) -> np.ndarray:
+def _parse_fields(text: str) -> dict[str, Any]:
+    """:func:`parse_groups`'s fields, the ``img`` group's values read by numpy in one call.
+
+    The 12288 values of a 64x64 RGB frame as Python floats took about 7 ms a
+    message; numpy reads them in about 0.3 ms. The frame's text is cut out
+    and a bare ``(img)`` group left in its place, so every other group (and
+    the order of the fields) is parsed exactly as before. Anything but one
+    ``img`` group of finite numbers goes the old way, so the fields hold the
+    same values as :func:`parse_groups` gives (the frame as an array)."""
+    start = text.find("(img ")
+    end = text.find(")", start)
+    if start < 0 or end < 0 or text.find("(img", start + 1) >= 0:
+        return parse_groups(text)[0]
+    body = text[start + 5 : end]
+    values = None if "(" in body else _numbers(body)
+    if values is None:
+        return parse_groups(text)[0]
+    fields, _ = parse_groups(text[:start] + "(img)" + text[end + 1 :])
+    fields["img"] = values
+    return fields
+
+
+def _numbers(body: str) -> np.ndarray | None:
+    """The space-separated numbers of ``body`` (integers as int64), or None if one is not finite.
+
+    Integers (what servers send for pixels) are read as int64, ten times faster
+    than floats; integers near int64's limits (where numpy saturates) and
+    other numbers are read as float64."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # older numpy warns, newer raises, on unread text
+        try:
+            values = np.fromstring(body, dtype=np.int64, sep=" ")
+            if values.size and not (-_INT_LIMIT < values.min() and values.max() < _INT_LIMIT):
+                raise ValueError("beyond int64's safe range")
+        except (ValueError, DeprecationWarning):
+            try:
+                values = np.fromstring(body, dtype=np.float64, sep=" ")
+            except (ValueError, DeprecationWarning):
+                return None
+    separators = body.count(" ") - int(body.startswith(" ")) - int(body.endswith(" "))
+    if values.size != separators + 1 or not np.isfinite(values).all():
+        return None  # another spacing than single spaces, or nan/inf: the old way decides
+    return values
+
+
+def _image(values: list[float] | np.ndarray, where: str) -> np.ndarray:
     if len(values) != int(np.prod(IMAGE_SHAPE)):
         raise ServerError(
             f"SCR server at {where} sent img with {len(values)} values; expected 64 x 64 x 3 = "
@@ -253,6 +302,9 @@ class ScrRaceEnv(gym.Env):
         self._control_change = 0.0
         self._control_steps = 0
         self._max_speed = abs(self.sensors["speedX"])
+        # TORCS's distRaced counts from the start line, so a car on the grid starts below 0;
+        # the Section 7.5 distance is the distance covered since this reset
+        self._start_distance = float(self.sensors["distRaced"])
         self._last_score = 0.0
         return self._observe(), self._info()
 
@@ -317,7 +369,7 @@ class ScrRaceEnv(gym.Env):
     def _info(self) -> dict[str, Any]:
         s = self.sensors
         info = {
-            "distance": float(s["distRaced"]),
+            "distance": float(s["distRaced"]) - self._start_distance,
             "damage": float(s["damage"]),
             "max_velocity": float(self._max_speed),
             "speed": abs(float(s["speedX"])),
