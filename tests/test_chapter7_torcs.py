@@ -106,3 +106,20 @@ def test_the_simple_driver_drives_both_tracks_under_the_limit():
     for info in infos.values():
         assert 10.0 < info["distance"] < 25.0  # 40 x 0.18 s at up to 10 km/h
         assert info["max_velocity"] < 12.0
+
+
+@needs_torcs
+@pytest.mark.dask
+def test_a_dask_cluster_of_two_torcs_workers_scores_as_one_process():
+    """Each worker starts its own TORCS instances (ports offset by its pid) on first use."""
+    from thesis_lib.common.dask import DaskEvaluator, connect
+
+    population = np.random.default_rng(1).uniform(-1.5, 1.5, (4, 33))
+    config = torcs_config(episode_steps=8)
+    cnn = CNNCompressor()
+    with TorcsObjective.of(cnn, config, base_port=3361) as here:
+        expected = here(population)
+    objective = TorcsObjective.of(cnn, config, base_port=3401, offset_ports_by_pid=True)
+    with connect("local", n_workers=2) as client, DaskEvaluator(client, objective) as evaluator:
+        np.testing.assert_array_equal(evaluator(population), expected)
+        assert len(evaluator.chunks(len(population))) == 2  # one chunk per TORCS worker

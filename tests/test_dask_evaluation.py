@@ -177,7 +177,7 @@ def test_the_sweeps_of_notebooks_01_and_02_on_the_cluster_have_the_local_results
             assert np.array_equal(theirs[key].population, mine[key].population)
 
 
-def test_make_reproduce_passes_the_scheduler_to_notebooks_01_to_03_only():
+def test_make_reproduce_passes_the_scheduler_to_notebooks_01_to_04_only():
     from thesis_lib.kit.notebooks import discover, takes_parameter
 
     assert {n.name[:2]: takes_parameter(n, "scheduler") for n in discover()} == {
@@ -185,4 +185,5 @@ def test_make_reproduce_passes_the_scheduler_to_notebooks_01_to_03_only():
         "01": True,
         "02": True,
         "03": True,
+        "04": True,  # Algorithm 2's races on a cluster of TORCS workers
     }

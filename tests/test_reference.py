@@ -19,17 +19,26 @@ from thesis_lib.results.artefacts import save_figure, save_table
 from thesis_lib.results.registry import REGISTRY
 
 
+def _reference_items():
+    """The registry items of the notebooks the reference ran (it was made before notebook 04,
+    Chapter 7 on TORCS, existed; data/README.md)."""
+    ran = json.loads((REFERENCE_DIR / "run_metadata.json").read_text())["notebooks"]
+    return [e for e in REGISTRY.values() if e.notebook in ran]
+
+
 def test_the_reference_lists_all_items_and_every_file_it_names_exists():
     report = (REFERENCE_DIR / "REPORT.md").read_text()
-    assert f"{len(REGISTRY)} of {len(REGISTRY)} thesis tables and figures" in report
-    for entry in REGISTRY.values():
+    items = _reference_items()
+    assert len(items) >= 23  # every item of notebooks 00-03
+    assert f"{len(items)} of {len(items)} thesis tables and figures" in report
+    for entry in items:
         assert f"## {entry.key}." in report, entry.key
         sidecar = json.loads((REFERENCE_DIR / f"{entry.artefact}.json").read_text())
         assert sidecar["status"] in ("reproduced", "differs", "regenerated"), entry.key
         for name in entry.files:
             assert (REFERENCE_DIR / name).exists(), name
     named = re.findall(r"\]\(([^)]+)\)", report)  # the figures it shows
-    assert len(named) >= sum(e.kind == "figure" for e in REGISTRY.values())
+    assert len(named) >= sum(e.kind == "figure" for e in items)
     for name in named:
         assert (REFERENCE_DIR / name).exists(), f"REPORT.md names {name}, which is not there"
     meta = json.loads((REFERENCE_DIR / "run_metadata.json").read_text())
@@ -44,7 +53,7 @@ def test_the_reference_lists_all_items_and_every_file_it_names_exists():
 
 def test_every_reference_figure_is_a_valid_picture_with_something_on_it():
     figures = sorted(REFERENCE_DIR.glob("*.png"))
-    assert len(figures) >= sum(e.kind == "figure" for e in REGISTRY.values())
+    assert len(figures) >= sum(e.kind == "figure" for e in _reference_items())
     for path in figures:
         with Image.open(path) as image:
             image.verify()

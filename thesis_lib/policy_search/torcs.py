@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Self
@@ -95,15 +96,35 @@ def torcs_server_sets(
                 env.close()
 
 
+def _udp_port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_port_block(base_port: int, size: int, start: int, blocks: int = 50) -> int:
+    """The first port of ``size`` free UDP ports on 127.0.0.1, trying the blocks
+    ``base_port + 100 k`` from ``k = start % blocks`` on (a process passes its pid, so
+    two Dask workers on one host start in different blocks)."""
+    for step in range(blocks):
+        first = base_port + 100 * ((start + step) % blocks)
+        if all(_udp_port_free(first + i) for i in range(size)):
+            return first
+    raise RuntimeError(f"no {size} free UDP ports in {blocks} blocks from {base_port}")
+
+
 @dataclass
 class TorcsObjective:
     """Algorithm 2's J on TORCS, ``(N, 33) -> (N,)``: the minimum Section 7.5 fitness over
     the tracks, each controller racing one TORCS car per track through its frames.
 
     Picklable (the CNN travels as its flat vector); the TORCS instances start on first
-    use, in the process that uses it, on ports from ``base_port`` (offset by the
-    process id on a Dask worker, so two workers on one host do not collide), and stop
-    with :meth:`close` or the process."""
+    use, in the process that uses it, on ports from ``base_port`` (on a Dask worker,
+    ``offset_ports_by_pid``: the first free block from one chosen by the process id, so
+    two workers on one host do not collide), and stop with :meth:`close` or the process."""
 
     cnn_vector: np.ndarray
     config: PolicyEvaluationConfig
@@ -123,7 +144,7 @@ class TorcsObjective:
     def _start(self) -> ServedPolicyEvaluator:
         port = self.base_port
         if self.offset_ports_by_pid:
-            port += 100 * (os.getpid() % 50)
+            port = free_port_block(self.base_port, 20 * len(self.config.tracks), os.getpid())
         self._stack = contextlib.ExitStack()
         sets = self._stack.enter_context(torcs_server_sets(self.n_sets, self.config, port))
         cnn = vector_to_model(self.cnn_vector, CNNCompressor())
