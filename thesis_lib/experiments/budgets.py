@@ -82,9 +82,9 @@ TORCS: Mapping[str, Mapping[str, Any]] = {
         "cnn_population": _CNN.population_size,
         "cnn_generations": _CNN.generations,
         "cnn_mutation_probabilities": (0.05, 0.10, 0.20, 0.30, 0.40, 0.50),
-        "population_size": 24,
-        "generations": 12,
-        "episode_steps": 150,
+        "population_size": 40,
+        "generations": 20,
+        "episode_steps": 200,
         "server_sets": 2,
     },
 }
@@ -92,7 +92,9 @@ TORCS: Mapping[str, Mapping[str, Any]] = {
 (None: the whole lap, as Section 7.2); Algorithm 1's GA on them (one seed, the
 mutation probabilities of Section 7.6.1); Algorithm 2's GA on TORCS (Section 7.6.2's
 best setting, 0.20 / 10) with its races' control steps and the TORCS server sets
-racing in parallel. Its thesis budget is the one that fits about an hour on 2 cores;
+racing in parallel. Its thesis budget is meant to fit about an hour on 2 cores
+(population 24, 12 generations and 150-step races took 16.5 min on a 2-core AMD EPYC,
+11 min of it Algorithm 2; this size races about 3.6 times as many steps);
 the thesis's own scale (population 96, 100 generations, 500-step races) runs with
 ``torcs_scale="thesis"`` on a Dask cluster of TORCS workers (notebook 04)."""
 

@@ -100,7 +100,7 @@ def save_figure_7_2(
     thesis_best, thesis_mutpb = thesis["best_fitness"], thesis["best_mutpb"]
     seeds = list(sweeps)
     frames = {p: [sweeps[s][p].logbook_frame() for s in seeds] for p in sweeps[seeds[0]]}
-    fig = fitness_by_mutation(frames, thesis_best=thesis_best, ceiling=ceiling)
+    fig = fitness_by_mutation(frames, thesis_best=thesis_best, ceiling=ceiling, title=key)
     runs = sweeps[seed]
     best_mutpb = max(runs, key=lambda p: runs[p].best_fitness)
     best = runs[best_mutpb]
@@ -213,7 +213,7 @@ def save_figure_7_4(
     }
     frames = {key: r.logbook_frame() for key, r in runs.items()}
     fig = figure_7_4(
-        frames, thesis_best if scaled_down is None else None, driver_fitness, threshold
+        frames, thesis_best if scaled_down is None else None, driver_fitness, threshold, title=key
     )
     best_key = max(runs, key=lambda k: runs[k].best_fitness)
     best = runs[best_key].best_fitness
