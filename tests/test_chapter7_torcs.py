@@ -123,3 +123,28 @@ def test_a_dask_cluster_of_two_torcs_workers_scores_as_one_process():
     with connect("local", n_workers=2) as client, DaskEvaluator(client, objective) as evaluator:
         np.testing.assert_array_equal(evaluator(population), expected)
         assert len(evaluator.chunks(len(population))) == 2  # one chunk per TORCS worker
+
+
+@needs_torcs
+def test_a_torcs_instance_that_dies_between_races_is_relaunched_and_the_next_race_runs():
+    """The GA's client survives its server's death between two races (the watcher relaunches
+    it; the next reset identifies again) instead of failing the whole run."""
+    from environment.race.scr.client import ScrRaceEnv
+    from environment.torcs.instance import TorcsInstance
+    from environment.torcs.runs import TorcsSettings
+
+    with TorcsInstance(3391, TorcsSettings()) as instance:
+        env = ScrRaceEnv(port=instance.port, episode_steps=5, timeout=30.0)
+        try:
+            env.reset()
+            for _ in range(5):
+                env.step(np.array([0.0, 1.0]))
+            before = instance.launches
+            instance.kill()
+            assert instance.wait_restarted(before)
+            _, info = env.reset()
+            for _ in range(5):
+                _, _, _, _, info = env.step(np.array([0.0, 1.0]))
+            assert info["distance"] > 0.5 and info["control_step"] == 5
+        finally:
+            env.close()

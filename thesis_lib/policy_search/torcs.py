@@ -47,6 +47,9 @@ TORCS_TRACKS = (DEFAULT_TRACK[0], MIRROR_TRACK)
 TICKS_PER_STEP = 9
 """Robot ticks (0.02 s each) per control step, the action held: the kit's 9 physics steps."""
 
+CLIENT_SILENCE_S = 600.0
+"""Seconds a TORCS instance of a server set waits for its client before ending the race."""
+
 SCR_TIMEOUT_S = 30.0
 """Seconds a client waits for a TORCS message (pixel mode's first frame takes about 1 s)."""
 
@@ -65,9 +68,14 @@ def torcs_server_sets(
     ticks_per_step: int = TICKS_PER_STEP,
 ) -> Iterator[list[dict[str, ScrRaceEnv]]]:
     """``n_sets`` dicts ``{track: ScrRaceEnv}``, one TORCS instance per track of
-    ``config.tracks`` each, on ports ``base_port`` and up (20 per track)."""
+    ``config.tracks`` each, on ports ``base_port`` and up (20 per track).
+
+    A set's client races its tracks one after the other, so each instance waits for it
+    while the others race: the robot's silence limit is :data:`CLIENT_SILENCE_S`, not
+    TORCS's default 30 s (under load a race of the other track can take that long)."""
+    settings = {"vision": vision, "client_timeout": CLIENT_SILENCE_S}
     pools = [
-        TorcsPool(n_sets, base_port + 20 * k, TorcsSettings(track=track, vision=vision))
+        TorcsPool(n_sets, base_port + 20 * k, TorcsSettings(**settings, track=track))
         for k, track in enumerate(config.tracks)
     ]
     envs: list[ScrRaceEnv] = []

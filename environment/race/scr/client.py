@@ -120,7 +120,9 @@ class ScrConnection:
             left = deadline - time.monotonic()
             try:
                 reply = self.receive(min(IDENTIFY_EVERY, max(left, 0.01)))
-            except (ServerTimeout, ServerError):
+            except (ServerTimeout, ServerError) as error:
+                if not isinstance(error, ServerTimeout):
+                    time.sleep(0.01)  # nothing bound yet: a restarting server
                 if time.monotonic() >= deadline:
                     raise ServerTimeout(
                         f"SCR server at {self.host}:{self.port} did not answer the "
@@ -309,13 +311,21 @@ class ScrRaceEnv(gym.Env):
         return self._observe(), self._info()
 
     def _restart(self) -> None:
-        """Ask for a restart (``meta 1``) and wait for the server to confirm it."""
-        self._conn.send(Action(meta=1).message())
-        deadline = time.monotonic() + self.timeout
-        while time.monotonic() < deadline:
-            reply = self._conn.receive()
-            if reply in (RESTART, SHUTDOWN):
-                break
+        """Ask for a restart (``meta 1``) and wait for the server to confirm it.
+
+        A server that is gone or restarting meanwhile (a TORCS instance relaunched by its
+        watcher after the race ended on its side) sends no confirmation; the new race
+        then starts with the identification, whose own bounded wait reports a server
+        that does not come back."""
+        try:
+            self._conn.send(Action(meta=1).message())
+            deadline = time.monotonic() + self.timeout
+            while time.monotonic() < deadline:
+                reply = self._conn.receive()
+                if reply in (RESTART, SHUTDOWN):
+                    break
+        except (ServerError, ConnectionRefusedError):
+            pass  # ServerTimeout is a ServerError: no answer, so no race to end
         self._racing = False
 
     def step(self, action):
