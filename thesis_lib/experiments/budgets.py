@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from thesis_lib.common.seeding import seed_everything
+from thesis_lib.experiments.chapter7_cnn import THESIS_MUTATION_PROBABILITIES
 from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
 from thesis_lib.policy_search.controller import PolicyEvaluationConfig
 from thesis_lib.rcnfq.hyperparameters import preset
@@ -81,7 +82,7 @@ TORCS: Mapping[str, Mapping[str, Any]] = {
         "capture_span": None,
         "cnn_population": _CNN.population_size,
         "cnn_generations": _CNN.generations,
-        "cnn_mutation_probabilities": (0.05, 0.10, 0.20, 0.30, 0.40, 0.50),
+        "cnn_mutation_probabilities": THESIS_MUTATION_PROBABILITIES,
         "population_size": 40,
         "generations": 20,
         "episode_steps": 200,
