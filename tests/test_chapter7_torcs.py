@@ -8,16 +8,17 @@ import json
 import numpy as np
 import pytest
 
+from environment.torcs.installation import installed
 from thesis_lib.experiments.chapter7_torcs import closest_reading, driver_fitness, scale_table
 from thesis_lib.kit import notebooks as runner
 from thesis_lib.kit.report import collect
 from thesis_lib.networks import CNNCompressor
 from thesis_lib.policy_search.race_objective import race_fitness
-from thesis_lib.policy_search.torcs import TorcsObjective, torcs_available, torcs_config
+from thesis_lib.policy_search.torcs import TorcsObjective, torcs_config
 from thesis_lib.results.registry import NB_TORCS, REGISTRY, items_for
 
 needs_torcs = pytest.mark.skipif(
-    not torcs_available(vision=True), reason="TORCS is not installed: run `make torcs`"
+    not installed(vision=True), reason="TORCS is not installed: run `make torcs`"
 )
 
 

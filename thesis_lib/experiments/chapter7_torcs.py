@@ -35,7 +35,6 @@ from environment.torcs.capture import save_training_images
 from environment.torcs.driver import SimpleDriver
 from environment.torcs.instance import TorcsPool
 from environment.torcs.runs import TorcsSettings
-from environment.torcs.scale import measure_scale
 from thesis_lib.common.dask import DaskEvaluator, connect
 from thesis_lib.data.images import track_labels, training_images
 from thesis_lib.experiments.budgets import TORCS, knobs
@@ -222,11 +221,6 @@ def scale_table(rows: Sequence[dict], weights: FitnessWeights = FitnessWeights()
             }
         )
     return pd.DataFrame(table)
-
-
-def measure_scale_table() -> pd.DataFrame:
-    """:func:`scale_table` of every driver, track, limit and reading (text mode, seconds)."""
-    return scale_table(measure_scale())
 
 
 def closest_reading(table: pd.DataFrame, target: float = THESIS_BEST_FITNESS) -> pd.Series:

@@ -22,11 +22,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from environment.torcs.installation import installed
 from thesis_lib.common.cpu import cpu_description, cpu_model
 from thesis_lib.experiments.budgets import BUDGET_NAMES
 from thesis_lib.kit.report import write_report
 from thesis_lib.paths import KIT_ROOT, NOTEBOOKS_DIR, RESULTS_ROOT
-from thesis_lib.policy_search.torcs import torcs_available
 from thesis_lib.results.registry import items_for
 
 DEFAULT_TIMEOUT_S = {"quick": 20 * 60, "thesis": 12 * 60 * 60}
@@ -58,7 +58,7 @@ def discover(notebooks_dir: Path = NOTEBOOKS_DIR) -> list[Path]:
 
 REQUIREMENTS = {
     "torcs": (
-        lambda: torcs_available(vision=True),
+        lambda: installed(vision=True),
         (
             "TORCS is not installed on this machine; `make torcs` installs it "
             "(environment/torcs/README.md), then run this notebook again"

@@ -33,7 +33,7 @@ from typing import Any, Self
 import numpy as np
 
 from environment.race.scr.client import ScrRaceEnv
-from environment.torcs.installation import DEFAULT_TRACK, MIRROR_TRACK, installed
+from environment.torcs.installation import DEFAULT_TRACK, MIRROR_TRACK
 from environment.torcs.instance import TorcsPool
 from environment.torcs.runs import TorcsSettings
 from thesis_lib.common.flat_params import model_to_vector, vector_to_model
@@ -185,8 +185,3 @@ class TorcsObjective:
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._stack, self._evaluator = None, None
-
-
-def torcs_available(vision: bool = True) -> bool:
-    """Whether TORCS and the kit's robot are installed (``make torcs``)."""
-    return installed(vision=vision)
