@@ -9,6 +9,9 @@ For 1 and 2 instances at once; each instance is driven by its own client
 process (so the clients do not share one GIL). Targets: >= 10,000 steps/s and
 >= 150 frames/s per instance.
 
+- text mode on one instance with ``parse_message``'s group memo (now) and
+  converting every value (before), alternating, and their ratio.
+
 - ScrRaceEnv in vision mode (the kit's Gymnasium client, 9 ticks per step):
   ticks/s with the ``img`` group read by numpy (now) and by per-value Python
   floats (before), in alternating rounds on the same instance, and their ratio.
@@ -35,15 +38,30 @@ from environment.torcs import launcher as L
 BASE_PORT = 3600
 
 
-def _client(port: int, seconds: float, vision: bool, out: mp.Queue) -> None:
+def parse_without_memo(text: str) -> dict[str, object]:
+    """The baseline: parse_message as it was before its group memo (every value converted)."""
+    out: dict[str, object] = {}
+    text = text.strip("\x00 ")
+    for group in text[1:-1].split(")("):
+        parts = group.split()
+        if parts:
+            try:
+                out[parts[0]] = list(map(float, parts[1:]))
+            except ValueError:
+                continue
+    return out
+
+
+def _client(port: int, seconds: float, vision: bool, out: mp.Queue, memo: bool = True) -> None:
+    parse = L.parse_message if memo or vision else parse_without_memo
     with L.ScrClient(port, timeout=30) as client:
-        fields = L.parse_message(client.identify(timeout=30))
+        fields = parse(client.identify(timeout=30))
         for _ in range(50):  # warm-up
-            fields = L.parse_message(client.step(accel=0.5, gear=1))
+            fields = parse(client.step(accel=0.5, gear=1))
         n, t0 = 0, time.perf_counter()
         while time.perf_counter() - t0 < seconds:
             steer = max(-1.0, min(1.0, (fields["angle"][0] - 0.5 * fields["trackPos"][0]) / 0.37))
-            fields = L.parse_message(client.step(accel=0.4, gear=1, steer=steer))
+            fields = parse(client.step(accel=0.4, gear=1, steer=steer))
             if vision and "img" not in fields:
                 raise RuntimeError("pixel mode sent no img")
             n += 1
@@ -52,13 +70,13 @@ def _client(port: int, seconds: float, vision: bool, out: mp.Queue) -> None:
     out.put((port, rate))
 
 
-def measure(n: int, vision: bool, seconds: float) -> list[float]:
+def measure(n: int, vision: bool, seconds: float, memo: bool = True) -> list[float]:
     settings = L.TorcsSettings(vision=vision, action_timeout=5.0)
     base = BASE_PORT + (100 if vision else 0)
     with L.TorcsPool(n, base, settings) as pool:
         out: mp.Queue = mp.get_context("fork").Queue()
         procs = [
-            mp.get_context("fork").Process(target=_client, args=(p, seconds, vision, out))
+            mp.get_context("fork").Process(target=_client, args=(p, seconds, vision, out, memo))
             for p in pool.ports
         ]
         for p in procs:
@@ -128,6 +146,17 @@ def main() -> int:
                 f"{name:6} {n:9d} {per:>24} {sum(rates):10,.0f}  >= {target:,} {unit} per instance: {ok}",
                 flush=True,
             )
+    rounds = {True: [], False: []}
+    for _ in range(3):  # alternating, one instance: the group memo's gain
+        for memo in (True, False):
+            rounds[memo] += measure(1, False, args.seconds / 2, memo)
+    with_memo, without = (sum(rounds[m]) / 3 for m in (True, False))
+    results["text_memo"] = {"with": with_memo, "without": without}
+    print(
+        f"text mode, 1 instance: {with_memo:,.0f} steps/s parsing with the group memo, "
+        f"{without:,.0f} converting every value: {with_memo / without:.2f}x",
+        flush=True,
+    )
     if L.installed(vision=True):
         env = measure_env_vision(args.seconds * 2)
         results["scr_env_vision_ticks"] = env

@@ -79,7 +79,7 @@ def test_handshake_and_every_sensor(text_server):
         assert fields["distRaced"][0] == pytest.approx(-25.0, abs=0.5)
         assert fields["distFromStart"][0] == pytest.approx(2057.56 - 25.0, abs=0.5)
         assert abs(fields["speedX"][0]) < 1.0 and fields["damage"][0] == 0
-        assert fields["opponents"] == [200.0] * 36 and fields["racePos"] == [1.0]
+        assert fields["opponents"] == (200.0,) * 36 and fields["racePos"] == (1.0,)
         track = fields["track"]
         # the main road is 15 m wide: 7.5 m to each side at +-90 degrees; the grid is in
         # g-track-1's last turn (a left turn of radius 70 m): left rays reach further
@@ -271,6 +271,23 @@ def test_fast_img_parsing_gives_what_the_per_value_parser_gave(pixels):
                 scr_client._image(fast["img"], "here")
         else:
             assert np.array_equal(scr_client._image(fast["img"], "here"), expected)
+
+
+def test_memoised_message_parsing_gives_fresh_floats(monkeypatch):
+    """parse_message's group memo returns what parsing anew returns, for repeated and
+    changed groups alike, skips a malformed group, and stays bounded."""
+    from environment.torcs import scr_client as fast
+
+    monkeypatch.setattr(fast, "_GROUP_MEMO", {})
+    monkeypatch.setattr(fast, "_GROUP_MEMO_SIZE", 5)
+    messages = [
+        f"(angle {0.1 * k})(opponents {' '.join(['200'] * 36)})(gear 1)(bad x)(track 1 2.5 {k})"
+        for k in range(12)
+    ] * 2
+    for text in messages:
+        fields = fast.parse_message(text)
+        assert {name: list(v) for name, v in fields.items()} == parse_groups(text)[0]
+        assert "bad" not in fields and len(fast._GROUP_MEMO) <= 5
 
 
 def test_race_file_places_the_grid_and_names_the_driver():

@@ -20,11 +20,23 @@ from environment.race.scr.client import IMAGE_SHAPE
 from environment.race.scr.protocol import DEFAULT_ANGLES
 
 
-def parse_message(text: str) -> dict[str, object]:
-    """``(name v1 v2 ...)(...)`` -> ``{name: [floats]}``; ``img`` as a (64, 64, 3) uint8 array.
+_GROUP_MEMO: dict[str, tuple[str, tuple[float, ...]]] = {}
+"""Parsed groups by their text: a group repeated exactly (``opponents`` with no
+opponent, ``racePos``, ``gear``, ``damage``...) is parsed once. Identical text
+gives identical floats, so the result is the same as parsing it again."""
+_GROUP_MEMO_SIZE = 20_000
+"""The memo is emptied when it holds this many groups (a few MB at most)."""
 
-    Fast (a split per group; the 12288 img values in one numpy call); a
-    malformed group is skipped."""
+
+def parse_message(text: str) -> dict[str, object]:
+    """``(name v1 v2 ...)(...)`` -> ``{name: (floats)}``; ``img`` as a (64, 64, 3) uint8 array.
+
+    Fast: a split per message; a group's text seen before is looked up in
+    :data:`_GROUP_MEMO` instead of converted again (Python's ``float`` costs
+    about 0.2 µs a value, and 36 of a message's 81 values are the empty
+    ``opponents``); the 12288 img values in one numpy call. Values are tuples,
+    because a parsed group is shared between messages. A malformed group is
+    skipped."""
     out: dict[str, object] = {}
     text = text.strip("\x00 ")
     i = text.find("(img ")
@@ -36,13 +48,21 @@ def parse_message(text: str) -> dict[str, object]:
         text = text[:i] + text[j + 1 :]
     if not (text.startswith("(") and text.endswith(")")):
         return out
+    memo = _GROUP_MEMO
     for group in text[1:-1].split(")("):
-        parts = group.split()
-        if parts:
+        parsed = memo.get(group)
+        if parsed is None:
+            parts = group.split()
+            if not parts:
+                continue
             try:
-                out[parts[0]] = list(map(float, parts[1:]))
+                parsed = (parts[0], tuple(map(float, parts[1:])))
             except ValueError:
                 continue
+            if len(memo) >= _GROUP_MEMO_SIZE:
+                memo.clear()
+            memo[group] = parsed
+        out[parsed[0]] = parsed[1]
     return out
 
 
