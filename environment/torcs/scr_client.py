@@ -19,7 +19,6 @@ import numpy as np
 from environment.race.scr.client import IMAGE_SHAPE
 from environment.race.scr.protocol import DEFAULT_ANGLES
 
-
 _GROUP_MEMO: dict[str, tuple[str, tuple[float, ...]]] = {}
 """Parsed groups by their text: a group repeated exactly (``opponents`` with no
 opponent, ``racePos``, ``gear``, ``damage``...) is parsed once. Identical text
