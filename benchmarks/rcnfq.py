@@ -9,8 +9,10 @@ does not depend on the pixel values), with N = 4500 training tuples (90 % of one
    network's shapes, so ``floor = FLOP / fp32 GEMM rate``;
 2. one full-batch iteration of :meth:`thesis_lib.rcnfq.fit.FittedQ.fit` (forward and
    backward on all training tuples, one RMSprop step, the validation loss), with
-   the kit's :class:`~thesis_lib.dropout.FastDropout`, and the same with
-   ``torch.nn.Dropout`` (the baseline), with dropout off, and in bf16 autocast;
+   the kit's GEMM trunk (:mod:`thesis_lib.conv_gemm`) and the same with the trunk
+   layer by layer (``nn.Conv2d``, the code before it), with ``torch.nn.Dropout``
+   instead of :class:`~thesis_lib.dropout.FastDropout`, with dropout off, and in
+   bf16 autocast;
 3. a mini-batch iteration (one epoch of α_samples = 128);
 4. the pattern set, trunk once per state (the kit) and once per action (2016);
 5. bf16 against fp32 on the best validation losses of a short fit;
@@ -84,9 +86,16 @@ def random_batch(n: int, seed: int = 0) -> ExperienceSet:
     return ExperienceSet([episode])
 
 
-def one_iteration(hp: RCNFQHyperparameters, data: ExperienceSet, dropout_class=None):
-    """A closure running one training + validation iteration of ``FittedQ`` on ``data``."""
+def one_iteration(
+    hp: RCNFQHyperparameters, data: ExperienceSet, dropout_class=None, gemm_trunk: bool = True
+):
+    """A closure running one training + validation iteration of ``FittedQ`` on ``data``.
+
+    ``gemm_trunk=False`` runs the conv trunk layer by layer (``nn.Conv2d``, the code
+    before :mod:`thesis_lib.conv_gemm`)."""
     agent = FittedQ(hp)
+    if not gemm_trunk:
+        agent.q.uses_gemm_trunk = lambda: False
     if dropout_class is not None:
         for model in (agent.q, agent.q_target):
             for module in model.modules():
@@ -161,6 +170,7 @@ def main() -> None:
     fp32, bf16 = gemm_rate(torch.float32), gemm_rate(torch.bfloat16)
     floor = flop / fp32
     t_fast = timed(one_iteration(hp, data), args.repeats)
+    t_layers = timed(one_iteration(hp, data, gemm_trunk=False), args.repeats)
     t_torch = timed(one_iteration(hp, data, nn.Dropout), args.repeats)
     t_off = timed(one_iteration(replace(hp, dropout=0.0), data), args.repeats)
     t_bf16 = timed(one_iteration(replace(hp, precision="bf16"), data), args.repeats)
@@ -189,7 +199,8 @@ def main() -> None:
     print(f"fp32 GEMM {fp32 / 1e9:7.0f} GFLOP/s   bf16 GEMM {bf16 / 1e9:7.0f} GFLOP/s")
     print(f"one full-batch iteration: {flop / 1e9:.1f} GFLOP -> fp32 floor {floor * 1e3:.0f} ms")
     rows = [
-        ("full batch, FastDropout (the kit)", t_fast),
+        ("full batch, GEMM trunk (the kit)", t_fast),
+        ("full batch, nn.Conv2d trunk (before)", t_layers),
         ("full batch, torch.nn.Dropout (baseline)", t_torch),
         ("full batch, dropout off", t_off),
         ("full batch, FastDropout, bf16 autocast", t_bf16),
@@ -198,7 +209,8 @@ def main() -> None:
     for label, seconds in rows:
         print(f"  {label:42s} {seconds * 1e3:7.0f} ms  {seconds / floor:5.2f} x the fp32 floor")
     print(
-        f"speed-up of FastDropout over nn.Dropout: {t_torch / t_fast:.2f} x; "
+        f"speed-up of the GEMM trunk over nn.Conv2d: {t_layers / t_fast:.2f} x; "
+        f"of FastDropout over nn.Dropout: {t_torch / t_fast:.2f} x; "
         f"bf16 over fp32: {t_fast / t_bf16:.2f} x"
     )
     print(
@@ -227,11 +239,14 @@ def main() -> None:
     # notebook 03 at budget='thesis': fits on 1 thread each, 1 or 2 workers
     torch.set_num_threads(1)
     full_1 = timed(one_iteration(hp, data), args.repeats)
+    layers_1 = timed(one_iteration(hp, data, gemm_trunk=False), args.repeats)
     mini_1 = timed(one_iteration(replace(hp, full_batch=False), data), args.repeats)
     episodes = 4 * args.episode_seconds + rcnfq_settings("thesis")["random_episodes"] * 15
+    floor_1 = flop / gemm_rate(torch.float32)
     print(
-        f"1 thread: full-batch iteration {full_1 * 1e3:.0f} ms, mini-batch {mini_1 * 1e3:.0f} ms "
-        f"({full_1 / (flop / gemm_rate(torch.float32)):.2f} x the 1-thread fp32 floor)"
+        f"1 thread: fp32 floor {floor_1 * 1e3:.0f} ms; full-batch iteration {full_1 * 1e3:.0f} ms "
+        f"({full_1 / floor_1:.2f} x the floor), with the nn.Conv2d trunk {layers_1 * 1e3:.0f} ms "
+        f"({layers_1 / floor_1:.2f} x); mini-batch {mini_1 * 1e3:.0f} ms"
     )
     for workers in (1, 2):
         fitting = notebook_schedule(full_1, mini_1, workers)

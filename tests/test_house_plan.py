@@ -26,6 +26,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("thesis_lib", "thesis_lib.paths"),
     ("thesis_lib.common",),
     ("thesis_lib.dropout",),
+    ("thesis_lib.conv_gemm",),
     ("thesis_lib.networks",),
     ("thesis_lib.data",),
     ("thesis_lib.neuroevolution",),

@@ -19,7 +19,8 @@ import torch
 from torch import nn
 
 from environment.robot.robot import N_ACTIONS
-from thesis_lib.dropout import FastDropout
+from thesis_lib.conv_gemm import conv1_patches, conv_trunk
+from thesis_lib.dropout import FastDropout, dyadic_bits
 
 IMAGE_SHAPE = (1, 64, 64)
 """Every network in the thesis reads one 64x64 grayscale image (channels first)."""
@@ -198,6 +199,12 @@ class QNetwork(nn.Module):
     trunk and the state part of Dense 256 once per state and adds each action's
     column of the Dense weights, giving Q(s, a) for all 4 actions at the cost of
     roughly one forward pass.
+
+    The trunk runs as explicit GEMMs (:mod:`thesis_lib.conv_gemm`, the same sums
+    in another order, and the same dropout masks); ``self.trunk`` holds its
+    layers and is the layer-by-layer reference, used under bfloat16 autocast and
+    for a dropout probability that is not a multiple of 1/256. A fit passes conv
+    1's patches (:meth:`from_patches`), built once per fit.
     """
 
     trunk_features = 32 * 6 * 6
@@ -249,16 +256,40 @@ class QNetwork(nn.Module):
         hidden = self.hidden_dropout(self.hidden_activation(hidden_pre))
         return self.dense2(hidden).squeeze(-1)
 
-    def forward(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Q(s, a) for a batch: states ``(N, 1, 64, 64)``, actions ``(N,)`` ids or ``(N, 4)`` one-hot."""
+    def uses_gemm_trunk(self) -> bool:
+        """Whether :mod:`thesis_lib.conv_gemm` computes the trunk (else ``self.trunk``)."""
+        return not torch.is_autocast_enabled("cpu") and (
+            self.dropout_p == 0.0 or dyadic_bits(self.dropout_p) is not None
+        )
+
+    def features(self, states: torch.Tensor) -> torch.Tensor:
+        """The trunk's 1152 features of frames ``(N, 1, 64, 64)``."""
+        if not self.uses_gemm_trunk():
+            return self.trunk(states)
+        return self.features_from_patches(conv1_patches(states))
+
+    def features_from_patches(self, patches: torch.Tensor) -> torch.Tensor:
+        """The trunk's features from conv 1 patches ``(N, 225, 64)`` (:func:`conv1_patches`)."""
+        conv1, conv2 = self.trunk[0], self.trunk[3]
+        return conv_trunk(patches, conv1, conv2, self.dropout_p, self.training)
+
+    def _q(self, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         if actions.dim() == 1:
             actions = nn.functional.one_hot(actions.long(), self.n_actions)
-        merged = torch.cat([self.trunk(states), actions.to(states.dtype)], dim=1)
+        merged = torch.cat([features, actions.to(features.dtype)], dim=1)
         return self._head(self.dense1(merged))
+
+    def forward(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Q(s, a) for a batch: states ``(N, 1, 64, 64)``, actions ``(N,)`` ids or ``(N, 4)`` one-hot."""
+        return self._q(self.features(states), actions)
+
+    def from_patches(self, patches: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` from conv 1 patches ``(N, 225, 64)`` of the states."""
+        return self._q(self.features_from_patches(patches), actions)
 
     def q_all(self, states: torch.Tensor) -> torch.Tensor:
         """Q(s, a) for every action, ``(N, n_actions)``, with the trunk computed once per state."""
-        features = self.trunk(states)
+        features = self.features(states)
         w_state = self.dense1.weight[:, : self.trunk_features]
         w_action = self.dense1.weight[:, self.trunk_features :]
         state_part = features @ w_state.T + self.dense1.bias  # (N, 256)

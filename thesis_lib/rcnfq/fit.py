@@ -61,10 +61,11 @@ Other decisions (not facts from the thesis)
   passes under ``torch.autocast`` in bfloat16 (the CPU's AMX units); opt-in,
   with its effect on the losses measured in ``benchmarks/rcnfq.py``.
 
-Speed (``benchmarks/rcnfq.py``): the conv trunk runs once per state for
-max_a' (:meth:`QNetwork.q_all`; the 2016 code ran the network once per action),
-the states are turned into float once per fit (:class:`FitBatch`), and the
-dropout masks cost a few bits per activation (:mod:`thesis_lib.dropout`). A fit
+Speed (``benchmarks/rcnfq.py``): the conv trunk runs as explicit GEMMs on conv
+1's patches, which a fit builds once (:mod:`thesis_lib.conv_gemm`,
+:class:`FitBatch`); it runs once per state for max_a' (:meth:`QNetwork.q_all`;
+the 2016 code ran the network once per action); and the dropout masks cost a
+few bits per activation (:mod:`thesis_lib.dropout`). A fit
 with a ``checkpoint_dir`` writes an atomic checkpoint at every target update
 (and when stopped early) and resumes from it exactly.
 """
@@ -73,7 +74,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -83,6 +84,7 @@ from torch import nn
 from tqdm import tqdm
 
 from thesis_lib.common.seeding import seed_everything
+from thesis_lib.conv_gemm import conv1_patches
 from thesis_lib.data.episodes import Transitions
 from thesis_lib.networks import QNetwork, preprocess_frames
 from thesis_lib.rcnfq.checkpoint import (
@@ -161,19 +163,22 @@ class _HasTransitions(Protocol):
 class FitBatch:
     """The replay data of one fit, as tensors on the fit's device (Section 8.3.1).
 
-    The first ``n_train`` tuples train, the last ``n_validation`` validate. The
-    states are turned into float once (``preprocess_frames``), in tuple order, so a
-    full-batch step reads contiguous slices; the uint8 ``frames`` stay for the
-    pattern set, which needs s' once per target period.
+    The first ``n_train`` tuples train, the last ``n_validation`` validate. What the
+    Q-network reads is built once per fit, in tuple order, so a full-batch step
+    reads contiguous slices: conv 1's input patches (:attr:`patches`, for the
+    GEMM trunk of :mod:`thesis_lib.conv_gemm`) or, under bfloat16 autocast, the
+    float frames (:attr:`states`), each when first used. The uint8 ``frames``
+    stay for the pattern set, which needs s' once per target period.
     """
 
     frames: torch.Tensor
-    states: torch.Tensor
+    state_index: torch.Tensor
     actions: torch.Tensor
     rewards: torch.Tensor
     next_index: torch.Tensor
     n_train: int
     fingerprint: str
+    _built: dict[str, torch.Tensor] = field(default_factory=dict, repr=False)
 
     @classmethod
     def prepare(
@@ -189,17 +194,35 @@ class FitBatch:
         actions = np.asarray(transitions.actions)
         if int(actions.min()) < 0 or int(actions.max()) >= n_actions:
             raise ValueError(f"actions must be ids in 0..{n_actions - 1}")
-        frames = _tensor(transitions.frames).to(device)
-        state_index = torch.as_tensor(transitions.state_index, dtype=torch.long).to(device)
         return cls(
-            frames=frames,
-            states=preprocess_frames(frames[state_index]),
+            frames=_tensor(transitions.frames).to(device),
+            state_index=torch.as_tensor(transitions.state_index, dtype=torch.long).to(device),
             actions=torch.as_tensor(actions, dtype=torch.long).to(device),
             rewards=torch.as_tensor(transitions.rewards, dtype=torch.float32).to(device),
             next_index=torch.as_tensor(transitions.next_index, dtype=torch.long).to(device),
             n_train=n - n_val,
             fingerprint=data_fingerprint(transitions),
         )
+
+    @property
+    def states(self) -> torch.Tensor:
+        """The states as float frames ``(N, 1, 64, 64)`` (:func:`preprocess_frames`)."""
+        if "states" not in self._built:
+            self._built["states"] = preprocess_frames(self.frames[self.state_index])
+        return self._built["states"]
+
+    @property
+    def patches(self) -> torch.Tensor:
+        """conv 1's input patches of the states, ``(N, 225, 64)`` (built in chunks)."""
+        if "patches" not in self._built:
+            index = self.state_index
+            self._built["patches"] = torch.cat(
+                [
+                    conv1_patches(preprocess_frames(self.frames[index[i : i + 1024]]))
+                    for i in range(0, len(index), 1024)
+                ]
+            )
+        return self._built["patches"]
 
     @property
     def n_validation(self) -> int:
@@ -432,7 +455,10 @@ class FittedQ:
         with torch.autocast(
             self.device.type, dtype=torch.bfloat16, enabled=self.hyperparameters.precision == "bf16"
         ):
-            predicted = self.q(batch.states[rows], batch.actions[rows])
+            if self.q.uses_gemm_trunk():
+                predicted = self.q.from_patches(batch.patches[rows], batch.actions[rows])
+            else:
+                predicted = self.q(batch.states[rows], batch.actions[rows])
         return (predicted.float() - targets[rows]).pow(2)
 
     def _train_iteration(self, batch: FitBatch, targets: torch.Tensor, fit: FitState) -> float:
