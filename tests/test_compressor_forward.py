@@ -1,5 +1,6 @@
-"""The compressor's fast forward (thesis_lib.neuroevolution.compressor_forward): same features as the
-plain CNNCompressor, and bit-identical per frame whatever batch the frame is in."""
+"""The compressor's fast population forward (thesis_lib.neuroevolution.compressor_forward): the
+same features as the plain CNNCompressor for every individual. (The policy's per-frame forward is
+tested in tests/test_policy_forward.py.)"""
 
 import numpy as np
 import pytest
@@ -10,12 +11,10 @@ from thesis_lib.networks import CNNCompressor, images_to_tensor
 from thesis_lib.neuroevolution.compressor_forward import (
     BLOCKS,
     N_PARAMETERS,
-    POLICY_CHUNK,
     check_cnn_population,
-    network_features,
-    network_layers,
     population_features,
 )
+from thesis_lib.neuroevolution.policy_forward import network_features
 
 
 @pytest.fixture(scope="module")
@@ -49,33 +48,8 @@ def test_blocks_and_parameter_count_are_read_from_the_network():
     assert N_PARAMETERS == 993 == sum(b.n_parameters for b in BLOCKS)
 
 
-def test_network_features_equal_the_plain_module(network, frames):
-    with torch.no_grad():
-        expected = network(frames)
-    assert (expected > 0).float().mean() > 0.2
-    got = network_features(network, frames)
-    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
-
-
 @pytest.mark.invariance
-@pytest.mark.parametrize("batch", [1, 7, 64, 192])
-def test_network_features_are_bit_identical_whatever_the_batch(network, frames, batch):
-    layers = network_layers(network)
-    reference = network_features(layers, frames)
-    rng = np.random.default_rng(batch)
-    for _ in range(3):
-        rows = torch.as_tensor(rng.permutation(len(frames))[:batch])
-        got = network_features(layers, frames[rows])
-        assert torch.equal(got, reference[rows]), f"batch of {batch}: features changed"
-
-
-def test_a_batch_pads_to_the_fixed_chunk_without_changing_the_frames(network, frames):
-    n = POLICY_CHUNK + 3
-    assert network_features(network, frames[:n]).shape == (n, 3)
-
-
-@pytest.mark.invariance
-def test_population_features_equal_each_network_and_the_policy_path(network, frames):
+def test_population_features_equal_each_network_and_nearly_the_policy_path(network, frames):
     rng = np.random.default_rng(0)
     pop = rng.normal(0, 0.4, (12, N_PARAMETERS)).astype(np.float32)
     pop[0] = model_to_vector(network)
@@ -88,8 +62,10 @@ def test_population_features_equal_each_network_and_the_policy_path(network, fra
         model = vector_to_model(pop[k], CNNCompressor())
         with torch.no_grad():
             torch.testing.assert_close(features[k], model(images), rtol=1e-4, atol=1e-5)
-        # the GA's path and the policy's path are the same code
-        assert torch.equal(features[k], network_features(model, images))
+        # the GA's path and the policy's path sum in other orders: equal to rounding
+        torch.testing.assert_close(
+            features[k], network_features(model, images), rtol=1e-4, atol=1e-5
+        )
     # the memory bound changes speed, never the result
     assert torch.equal(population_features(pop, images, chunk_elements=50_000), features)
 
@@ -112,8 +88,3 @@ def test_population_features_without_the_final_relu_can_be_negative(frames):
 def test_a_malformed_population_is_refused_with_a_clear_error(bad, message):
     with pytest.raises(ValueError, match=message):
         check_cnn_population(bad)
-
-
-def test_network_features_refuses_another_module(frames):
-    with pytest.raises(TypeError, match="CNNCompressor"):
-        network_features(torch.nn.Linear(3, 3), frames[:2])

@@ -26,7 +26,7 @@ over the workers of a ``dask.distributed`` cluster, one machine or several:
 Why chunked fitness is bit-identical to the in-process evaluator: a candidate's
 race depends only on its own car (the physics is per car) and on its frames'
 CNN features, which the policy forward computes batch-invariantly
-(:mod:`thesis_lib.neuroevolution.compressor_forward`); the compressor's fitness of one
+(:mod:`thesis_lib.neuroevolution.policy_forward`); the compressor's fitness of one
 individual is computed from its own stacked network only. So a row's fitness
 does not depend on which rows share its chunk, nor on how many workers there
 are. ``tests/test_dask_evaluation.py`` checks it bit for bit.

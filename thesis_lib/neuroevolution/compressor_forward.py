@@ -1,16 +1,12 @@
-"""The compressor's forward pass, fast and batch-invariant (Table 7.1, Figure 7.1).
+"""The compressor's forward pass for a GA population, fast (Table 7.1, Figure 7.1).
 
-One home for the two ways the kit runs :class:`~thesis_lib.networks.CNNCompressor`:
-
-* :func:`population_features` -- EVALUATE-FITNESS-PARALLEL of Algorithm 1: a whole
-  GA population of flat vectors on the 40 training images, as one stacked network;
-* :func:`network_features` -- the policy of Algorithm 2: one frozen network on the
-  frames of up to a few hundred cars per control step.
-
-Both are the same code (:func:`forward_blocks`); the plain module stays the
-reference the tests compare with. The block layout (:data:`BLOCKS`) and the
-parameter count (:data:`N_PARAMETERS`) are read from ``CNNCompressor``, never
-restated.
+EVALUATE-FITNESS-PARALLEL of Algorithm 1: :func:`population_features` runs a
+whole GA population of flat vectors on the 40 training images as one stacked
+network. (The policy of Algorithm 2, one frozen network on the frames of the
+cars, is :mod:`thesis_lib.neuroevolution.policy_forward`.) The plain module
+stays the reference the tests compare with. The block layout (:data:`BLOCKS`)
+and the parameter count (:data:`N_PARAMETERS`) are read from
+``CNNCompressor``, never restated.
 
 How a block is computed
 -----------------------
@@ -29,24 +25,9 @@ faster than ``conv2d`` + ``max_pool2d`` for the first block, which is nearly
 all the work. Multiplying by the zeros is exact, so the products are sums of
 the same non-zero terms a convolution adds.
 
-Batch invariance
-----------------
-A candidate's race is chaotic: a 1e-7 change of its features can send it into
-a wall hundreds of steps later. So a frame's features must not depend on which
-other frames share its batch, or a controller's fitness would depend on the
-population it was evaluated in. :func:`network_features` therefore always
-multiplies matrices of ONE shape: the frames go through in chunks of exactly
-:data:`POLICY_CHUNK` (the last chunk padded with blank frames), so the same
-matrix kernel, with the same summation order per output, runs whatever the
-batch size; every output is a dot product of one weight row and one patch
-column, independent of the other columns. ``tests/test_compressor_forward.py``
-checks it bit for bit on batches of 1, 7, 64 and 192 frames in shuffled
-orders. This replaces the float64 path the policy used before, which was
-slower and only invariant after rounding back to float32.
-
-The GA path chunks by memory (``chunk_elements``), not by a fixed shape: the
-population's features are computed once per generation on the same 40 images,
-so there is no batch to be invariant to.
+The population's features are computed once per generation on the same 40
+images, so there is no batch to be invariant to: the computation is chunked by
+memory (``chunk_elements``), which changes speed, never the result.
 """
 
 from __future__ import annotations
@@ -109,16 +90,6 @@ N_PARAMETERS = parameter_count(CNNCompressor())
 
 DEFAULT_CHUNK_ELEMENTS = 4_000_000
 """Upper bound on the floats of one block's un-pooled window products held at once (~16 MB)."""
-
-POLICY_CHUNK = 32
-"""Frames per matrix product in :func:`network_features`: every call has this one shape.
-
-Measured with one thread on 192 frames: 16 frames
-per chunk cost 49 ms, 32 cost 38 ms, 64 cost 37 ms; a lone frame (the
-single-env policy) pays for a whole padded chunk, 4 / 7 / 13 ms. 32 is the
-knee. Changing it changes the float rounding of every policy feature, so every
-evolved controller: results after such a change are new.
-"""
 
 
 def check_cnn_population(population: np.ndarray | torch.Tensor) -> torch.Tensor:
@@ -287,37 +258,3 @@ def population_features(
         parts.append(forward_blocks(h, window_layers(raw), first=1, final_relu=final_relu))
     features = torch.cat(parts, dim=0)
     return features if owner is None else features[owner]  # population order (unique sorts)
-
-
-def network_layers(cnn: CNNCompressor) -> WindowLayers:
-    """One ``CNNCompressor``'s blocks as the window layers of a stack of one (computed once)."""
-    if not isinstance(cnn, CNNCompressor):
-        raise TypeError(
-            f"expected a CNNCompressor (load one with thesis_lib.neuroevolution.compressor.load_compressor), "
-            f"got {type(cnn).__name__}"
-        )
-    convs = [m for m in cnn.layers if isinstance(m, nn.Conv2d)]
-    return window_layers(
-        [(c.weight.detach().float()[None], c.bias.detach().float()[None]) for c in convs]
-    )
-
-
-@torch.no_grad()
-def network_features(cnn: CNNCompressor | WindowLayers, images: torch.Tensor) -> torch.Tensor:
-    """``cnn(images)`` for ``(N, 1, 64, 64)`` float images: ``(N, 3)``, batch-invariant.
-
-    Bit-identical for a frame whatever the other frames of the batch (see the
-    module docstring); ``cnn`` may be a module or its :func:`network_layers`
-    (faster when called every control step).
-    """
-    layers = network_layers(cnn) if isinstance(cnn, nn.Module) else cnn
-    x = _check_images(images)
-    n = x.shape[0]
-    pad = (-n) % POLICY_CHUNK
-    if pad:
-        x = torch.cat([x, x.new_zeros((pad,) + tuple(x.shape[1:]))])
-    parts = [
-        forward_blocks(x[i : i + POLICY_CHUNK].transpose(0, 1)[None], layers)[0]
-        for i in range(0, x.shape[0], POLICY_CHUNK)
-    ]
-    return torch.cat(parts)[:n]

@@ -58,13 +58,9 @@ from environment.race.simulator import RaceBatch, RaceConfig
 from thesis_lib.common.flat_params import check_population
 from thesis_lib.networks import CNNCompressor, ElmanController, images_to_tensor
 from thesis_lib.neuroevolution.compressor import normalise_features
-from thesis_lib.neuroevolution.compressor_forward import (
-    WindowLayers,
-    network_features,
-    network_layers,
-)
 from thesis_lib.neuroevolution.ga import NeuroevolutionResult, neuroevolution
 from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
+from thesis_lib.neuroevolution.policy_forward import FrozenCompressor, network_features
 from thesis_lib.policy_search.race_objective import race_fitness
 
 N_PARAMETERS = ElmanController.parameters_per_controller()
@@ -141,20 +137,20 @@ def control_mapping(outputs: torch.Tensor | np.ndarray) -> np.ndarray:
     return np.stack([steer, accel], axis=-1)
 
 
-def prepare_cnn(cnn: CNNCompressor | WindowLayers) -> WindowLayers:
+def prepare_cnn(cnn: CNNCompressor | FrozenCompressor) -> FrozenCompressor:
     """The frozen compressor's weights, laid out once for :func:`cnn_features` (the
     caller's module is left as is; weights already laid out are returned as they are)."""
-    return cnn if isinstance(cnn, list) else network_layers(cnn)
+    return cnn if isinstance(cnn, FrozenCompressor) else FrozenCompressor.of(cnn)
 
 
 def cnn_features(
-    cnn: CNNCompressor | WindowLayers, frames: np.ndarray, normalise: bool = True
+    cnn: CNNCompressor | FrozenCompressor, frames: np.ndarray, normalise: bool = True
 ) -> torch.Tensor:
     """Section 7.3: uint8 frames ``(N, 64, 64)`` -> the RNN's ``(N, 3)`` inputs.
 
     Float32, and bit-identical for a frame whatever the other frames of the
     batch, so a candidate's fitness never depends on which candidates share its
-    race batch (:mod:`thesis_lib.neuroevolution.compressor_forward` says how).
+    race batch, and on any CPU (:mod:`thesis_lib.neuroevolution.policy_forward`).
     """
     with torch.inference_mode():
         features = network_features(cnn, images_to_tensor(frames))
@@ -261,7 +257,7 @@ class BatchedPolicyEvaluator:
     """A controller's fitness depends on its own genes alone: every car races on its own,
     the renderer draws a car's frame with the same bits in any batch
     (:mod:`environment.race.render`) and the CNN forward is batch-invariant
-    (:mod:`thesis_lib.neuroevolution.compressor_forward`), so
+    (:mod:`thesis_lib.neuroevolution.policy_forward`), so
     :func:`~thesis_lib.neuroevolution.ga.neuroevolution` races each distinct genome once.
     ``tests/test_row_invariance.py`` checks whole races alone and in batches of 2, 7 and
     64, at this CPU's dispatch level and at the older ones (:mod:`thesis_lib.common.cpu`)."""

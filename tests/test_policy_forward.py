@@ -1,0 +1,89 @@
+"""The policy's per-frame compressor forward (thesis_lib.neuroevolution.policy_forward): the plain
+CNNCompressor's features, bit-identical per frame whatever the batch, and the plain IEEE float32
+operations of a fixed order, so the same on any CPU."""
+
+import numpy as np
+import pytest
+import torch
+
+from thesis_lib.networks import CNNCompressor, images_to_tensor
+from thesis_lib.neuroevolution.compressor_forward import BLOCKS
+from thesis_lib.neuroevolution.policy_forward import FrozenCompressor, network_features
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """192 frames with structure (smooth gradients plus noise), as floats."""
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:64, 0:64]
+    base = np.stack([(np.sin(xx / (3 + k % 7) + yy / (5 + k % 5)) + 1) * 100 for k in range(192)])
+    raw = np.clip(base + rng.normal(0, 20, base.shape), 0, 255).astype(np.uint8)
+    return images_to_tensor(raw)
+
+
+@pytest.fixture(scope="module")
+def network():
+    torch.manual_seed(11)
+    model = CNNCompressor()
+    with torch.no_grad():  # biases off zero, so that every path of the forward is exercised
+        for p in model.parameters():
+            if p.dim() == 1:
+                p.uniform_(-0.1, 0.1)
+    return model
+
+
+def test_network_features_equal_the_plain_module(network, frames):
+    with torch.no_grad():
+        expected = network(frames)
+    assert (expected > 0).float().mean() > 0.2
+    got = network_features(network, frames)
+    assert got.dtype == torch.float32 and got.shape == (192, 3)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.invariance
+@pytest.mark.parametrize("batch", [1, 7, 64, 192])
+def test_network_features_are_bit_identical_whatever_the_batch(network, frames, batch):
+    frozen = FrozenCompressor.of(network)
+    reference = network_features(frozen, frames)
+    rng = np.random.default_rng(batch)
+    for _ in range(3):
+        rows = torch.as_tensor(rng.permutation(len(frames))[:batch])
+        got = network_features(frozen, frames[rows])
+        assert torch.equal(got, reference[rows]), f"batch of {batch}: features changed"
+
+
+def _numpy_features(model: CNNCompressor, images: np.ndarray) -> np.ndarray:
+    """The kernel's documented order of float32 operations, written with numpy arrays."""
+    weights = FrozenCompressor.of(model).weights
+    h = images.astype(np.float32)  # (N, 1, H, W)
+    for block, (w, b) in zip(BLOCKS, zip(weights[0::2], weights[1::2])):
+        n, c_in, side, _ = h.shape
+        p = block.pool
+        m = (side - 1) // p * p
+        conv = np.zeros((n, w.shape[0], m, m), np.float32)
+        for c in range(c_in):
+            top, bottom = h[:, c, :m, :], h[:, c, 1 : m + 1, :]
+            for o in range(w.shape[0]):
+                taps = w[o, c, 0, 0] * top[:, :, :m] + w[o, c, 0, 1] * top[:, :, 1 : m + 1]
+                taps = taps + w[o, c, 1, 0] * bottom[:, :, :m]
+                conv[:, o] += taps + w[o, c, 1, 1] * bottom[:, :, 1 : m + 1]
+        pooled = conv.reshape(n, w.shape[0], m // p, p, m // p, p).max(axis=(3, 5))
+        h = np.maximum(pooled + b[None, :, None, None], np.float32(0))
+    return h.reshape(len(images), -1)
+
+
+def test_network_features_are_plain_float32_operations_in_a_fixed_order(network, frames):
+    """numpy rounds each float32 operation exactly, as the compiled kernel must (no fused
+    multiply-add, no reordering): then every CPU gives the same bits."""
+    expected = _numpy_features(network, frames[:24].numpy())
+    assert np.array_equal(network_features(network, frames[:24]).numpy(), expected)
+
+
+def test_network_features_refuse_another_module_and_bad_images(network, frames):
+    with pytest.raises(TypeError, match="expected a CNNCompressor"):
+        network_features(torch.nn.Linear(3, 3), frames[:2])
+    with pytest.raises(ValueError, match=r"\(n_images, 1, H, H\)"):
+        network_features(network, frames[:2, 0])
+    with pytest.raises(ValueError, match="one feature map pixel"):
+        network_features(network, torch.zeros(2, 1, 40, 40))
