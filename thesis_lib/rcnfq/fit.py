@@ -169,6 +169,9 @@ class FitBatch:
     GEMM trunk of :mod:`thesis_lib.conv_gemm`) or, under bfloat16 autocast, the
     float frames (:attr:`states`), each when first used. The uint8 ``frames``
     stay for the pattern set, which needs s' once per target period.
+
+    Memory: the patches hold each pixel about 3.5 times (14,400 floats, 57.6 KB a
+    tuple): 0.29 GB for one 5000-step episode, 1.15 GB for the four of Table 8.5.
     """
 
     frames: torch.Tensor
