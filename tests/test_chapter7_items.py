@@ -15,27 +15,99 @@ def status(results, stem) -> str:
     return json.loads((results / f"{stem}.json").read_text())["status"]
 
 
-def grid_run(best: float) -> SimpleNamespace:
-    frame = pd.DataFrame({"max": np.linspace(best / 2, best, 11), "mean": np.linspace(0, best, 11)})
-    return SimpleNamespace(best_fitness=best, logbook_frame=lambda: frame)
+def curve_run(points, mean_share=0.7) -> SimpleNamespace:
+    """A 101-generation run whose maximum passes through ``points`` {generation: fitness}
+    (linear in between) and whose mean is ``mean_share`` of it (a callable of the
+    generation, or a number)."""
+    generations = np.arange(101)
+    maximum = np.interp(generations, list(points), list(points.values()))
+    share = mean_share(generations) if callable(mean_share) else mean_share
+    frame = pd.DataFrame({"max": maximum, "mean": share * maximum}, index=generations)
+    return SimpleNamespace(best_fitness=float(maximum.max()), logbook_frame=lambda: frame)
+
+
+def thesis_like_grid(changes: dict | None = None) -> dict:
+    """The four configurations behaving as Section 7.6.2 describes (driver 275, threshold
+    250): 0.20/10 best and near it by generation 12, 0.02/2 second with its mean closing
+    in, 0.20/2 collapsing for good after generation 8, 0.02/10's mean far from its max."""
+    grid = {
+        (0.20, 10): {0: 80, 5: 260, 12: 269.8, 39: 270, 100: 270},
+        (0.02, 2): {0: 70, 8: 255, 100: 265},
+        (0.20, 2): {0: 75, 8: 262, 15: 120, 23: 78, 100: 90},
+        (0.02, 10): {0: 60, 9: 252, 100: 258},
+    }
+    means = {(0.02, 2): lambda g: 0.6 + 0.38 * g / 100, (0.02, 10): 0.75}
+    changes = changes or {}
+    grid.update({k: v for k, v in changes.items() if k != "means"})
+    means.update(changes.get("means", {}))
+    return {k: curve_run(points, means.get(k, 0.7)) for k, points in grid.items()}
 
 
 @pytest.mark.parametrize(
-    "bests, scaled_down, expected",
+    "changes, driver, scaled_down, expected",
     [
-        ({(0.02, 2): 240.0, (0.20, 10): 200.0}, None, "reproduced"),  # a thesis best, >= 80 %
-        ({(0.02, 2): 200.0, (0.20, 10): 150.0}, None, "differs"),  # 200 / 275 < 80 %
-        ({(0.02, 10): 260.0, (0.20, 10): 200.0}, None, "differs"),  # not one of the thesis's two
-        ({(0.02, 2): 240.0, (0.20, 10): 200.0}, "Quick run", "differs"),
+        ({}, 275.0, None, "reproduced"),  # every claim holds; the best is 98 % of the driver
+        ({}, 400.0, None, "differs"),  # 270 is 68 % of a driver of 400
+        ({(0.02, 10): {0: 60, 9: 252, 100: 280}}, 275.0, None, "differs"),  # 0.02/10 best
+        ({}, 275.0, "Quick run", "differs"),
     ],
 )
-def test_figure_7_4_needs_a_thesis_best_configuration_near_the_driver(
-    tmp_path, bests, scaled_down, expected
+def test_figure_7_4_needs_a_thesis_best_configuration_near_the_driver_and_every_claim(
+    tmp_path, changes, driver, scaled_down, expected
 ):
-    runs = {key: grid_run(best) for key, best in bests.items()}
-    _, verdict = save_figure_7_4(runs, 275.0, 250.0, tmp_path, scaled_down)
+    runs = thesis_like_grid(changes)
+    _, verdict = save_figure_7_4(runs, driver, 250.0, tmp_path, scaled_down)
     assert status(tmp_path, "figure_7_4") == expected
-    assert f"{max(bests.values()):.1f}" in verdict
+    assert f"{max(r.best_fitness for r in runs.values()):.1f}" in verdict
+
+
+@pytest.mark.parametrize(
+    "changes, failing",
+    [
+        ({}, set()),
+        ({(0.02, 10): {0: 60, 15: 252, 100: 258}}, {"passed_threshold_early"}),  # at 15, not 10
+        ({(0.02, 2): {0: 70, 8: 255, 100: 275}}, {"best_020_10", "second_002_2"}),
+        ({(0.02, 10): {0: 60, 9: 252, 100: 268}}, {"second_002_2"}),
+        ({(0.20, 10): {0: 80, 5: 260, 12: 262, 39: 270, 100: 270}}, {"early_near_best_020_10"}),
+        ({(0.20, 2): {0: 75, 8: 262, 23: 78, 60: 200, 100: 90}}, {"collapse_020_2"}),  # recovers
+        ({(0.20, 2): {0: 75, 8: 262, 23: 200, 100: 210}}, {"collapse_020_2"}),  # a dip, no collapse
+        ({"means": {(0.02, 10): lambda g: np.where(g == 50, 0.95, 0.75)}}, {"mean_far_002_10"}),
+    ],
+)
+def test_each_claim_of_figure_7_4_is_tested_on_its_own(tmp_path, changes, failing):
+    _, verdict = save_figure_7_4(thesis_like_grid(changes), 275.0, 250.0, tmp_path, None)
+    values = json.loads((tmp_path / "figure_7_4.json").read_text())["values"]
+    decided = {k.removeprefix("claim "): v for k, v in values.items() if k.startswith("claim ")}
+    assert len(decided) == 6 and "cannot be tested" not in decided.values()
+    assert {k for k, v in decided.items() if v == "does not hold"} == failing
+    assert f"{6 - len(failing)} of 6 testable claims" in verdict
+
+
+def test_a_short_or_partial_grid_says_which_claims_it_cannot_test(tmp_path):
+    short = {
+        k: SimpleNamespace(
+            best_fitness=r.best_fitness, logbook_frame=lambda r=r: r.logbook_frame().iloc[:11]
+        )
+        for k, r in thesis_like_grid().items()
+    }
+    _, verdict = save_figure_7_4(short, 275.0, 250.0, tmp_path, "Quick run")
+    values = json.loads((tmp_path / "figure_7_4.json").read_text())["values"]
+    assert values["claim passed_threshold_early"] == "holds"  # 10 generations are enough
+    for name in ("best_020_10", "second_002_2", "early_near_best_020_10", "collapse_020_2"):
+        assert values[f"claim {name}"] == "cannot be tested", name
+    assert values["claim mean_far_002_10"] == "cannot be tested"
+    assert "fewer than 12" in verdict and "collapse came at generation 23" in verdict
+    assert "too small a budget to rank" in verdict
+    one = {(0.20, 10): thesis_like_grid()[(0.20, 10)]}  # e.g. the TORCS notebook's one run
+    _, verdict = save_figure_7_4(one, 275.0, 250.0, tmp_path, None)
+    values = json.loads((tmp_path / "figure_7_4.json").read_text())["values"]
+    assert values["claim early_near_best_020_10"] == "holds"
+    assert values["claim collapse_020_2"] == "cannot be tested" and "0.20/2 did not run" in verdict
+    assert values["claim passed_threshold_early"] == "cannot be tested"  # not every one ran
+    assert status(tmp_path, "figure_7_4") == "reproduced"  # every claim it can test holds
+    late = {(0.20, 10): curve_run({0: 80, 5: 260, 12: 262, 39: 270, 100: 270})}
+    save_figure_7_4(late, 275.0, 250.0, tmp_path, None)
+    assert status(tmp_path, "figure_7_4") == "differs"  # 262 by generation 12: 97 % of 270
 
 
 def test_figure_7_3_needs_fitness_and_feature_spread_to_grow(tmp_path):

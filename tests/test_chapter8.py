@@ -107,3 +107,72 @@ def test_scaled_down_label_of_chapter_8():
         scaled_down_label("thesis", iteration_scale=0.1) == "Scaled-down run (iteration_scale 0.1)"
     )
     assert scaled_down_label("quick", iteration_scale=0.02) == "Quick run"
+
+
+def q_summary(favourite_share=1.0, means=(-0.4, -0.9, -1.2), forward=(0.1, 0.9), last_width=0.5):
+    """A constructed Table 8.5 summary: episode 1 random, then episodes 2-4 with the
+    per-episode mean Q ``means`` (Q uniform within ±0.5, ±``last_width`` in the last
+    episode), 'left' taking ``favourite_share`` of the greedy steps, and forward's (mean
+    offset, max) in the last episode against left's (0, 0.5)."""
+    import pandas as pd
+
+    from thesis_lib.rcnfq.summaries import q_prediction_summary
+
+    rng = np.random.default_rng(0)
+    actions, greedy_q, taken_q = [rng.integers(0, 4, 400)], [np.full(400, np.nan)], [None]
+    for k, mean in enumerate(means):
+        random = rng.random(400) < 0.5
+        greedy_pick = np.where(rng.random(400) < favourite_share, 2, 0)
+        acts = np.where(random, rng.integers(0, 4, 400), greedy_pick)
+        width = last_width if k == len(means) - 1 else 0.5
+        q = mean + rng.uniform(-width, width, 400)
+        if k == len(means) - 1:
+            q[acts == 2] = np.clip(q[acts == 2], None, mean + 0.5)
+            q[acts == 0] = np.clip(q[acts == 0] + forward[0], None, mean + forward[1])
+        actions.append(acts)
+        greedy_q.append(np.where(random, np.nan, q))
+        taken_q.append(q)
+    summary = q_prediction_summary(actions, greedy_q, taken_q)
+    assert isinstance(summary, pd.DataFrame)
+    return summary
+
+
+def test_the_thesis_numbers_pass_its_own_claims_about_table_8_5_and_figure_8_6():
+    from thesis_lib.experiments.chapter8 import figure_8_6_claims, table_8_5_claims
+    from thesis_lib.results.registry import thesis_q_frame
+
+    claims = table_8_5_claims(thesis_q_frame()) + figure_8_6_claims(thesis_q_frame())
+    assert [c.holds for c in claims] == [True, True, True, True]
+    assert "'left' on 99.5% of the greedy steps" in claims[0].numbers
+    assert "'left' (4231 steps)" in claims[1].numbers  # forward against left, as the thesis says
+    assert "-0.461 (episode 2) -> -1.030 (episode 3) -> -1.176 (episode 4)" in claims[2].numbers
+
+
+@pytest.mark.parametrize(
+    "change, failing",
+    [
+        ({}, set()),
+        ({"favourite_share": 0.6}, {"single_favourite"}),
+        ({"means": (-0.4, -1.2, -0.9)}, {"means_fall"}),
+        ({"forward": (-0.3, 0.9)}, {"forward_higher"}),  # higher max, lower mean
+        ({"forward": (0.1, 0.2)}, {"forward_higher"}),  # higher mean, lower max
+        ({"last_width": 0.1}, {"range_stays_wide"}),
+    ],
+)
+def test_each_claim_of_table_8_5_and_figure_8_6_fails_on_its_own(change, failing):
+    from thesis_lib.experiments.chapter8 import figure_8_6_claims, table_8_5_claims
+
+    summary = q_summary(**change)
+    claims = table_8_5_claims(summary) + figure_8_6_claims(summary)
+    assert {c.name for c in claims if c.holds is False} == failing
+    assert all(c.holds is not None for c in claims)
+
+
+def test_claims_without_predictions_cannot_be_tested():
+    from thesis_lib.experiments.chapter8 import figure_8_6_claims, table_8_5_claims
+    from thesis_lib.rcnfq.summaries import q_prediction_summary
+
+    summary = q_prediction_summary([np.array([0, 1, 2, 3])], [np.full(4, np.nan)])  # ε = 1
+    claims = table_8_5_claims(summary) + figure_8_6_claims(summary)
+    assert [c.holds for c in claims] == [None, None, None, None]
+    assert "no greedy step" in claims[0].numbers

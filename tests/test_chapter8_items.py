@@ -3,6 +3,10 @@ is never "reproduced", and each rule decides on constructed runs as stated."""
 
 import json
 
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
@@ -61,3 +65,65 @@ def test_figure_8_7_needs_the_pattern_without_dropout_and_not_with_it(tmp_path):
     assert status(tmp_path, "figure_8_7") == "differs"
     save_figure_8_7(regular, regular, tmp_path, None)
     assert status(tmp_path, "figure_8_7") == "differs"
+
+
+def test_table_8_5_and_figure_8_6_reproduce_when_their_claims_hold_on_the_kit_run(tmp_path):
+    from test_chapter8 import q_summary
+
+    from thesis_lib.results.chapter8_items import save_q_predictions
+
+    table, _ = save_q_predictions(q_summary(), tmp_path, None)
+    assert status(tmp_path, "table_8_5") == status(tmp_path, "figure_8_6") == "reproduced"
+    assert {"kit greedy_share", "thesis greedy_share (inferred)", "kit greedy_mean"} <= set(table)
+    meta = json.loads((tmp_path / "table_8_5.json").read_text())
+    assert meta["values"]["claim single_favourite"] == "holds"
+    assert meta["values"]["last_episode_greedy_favourite"] == "left"
+    assert "on the thesis's own numbers every one holds" in meta["verdict"]
+    assert "thesis: 'left' on 99.5% of the greedy steps" in meta["verdict"]
+    save_q_predictions(q_summary(favourite_share=0.6), tmp_path, None)
+    assert status(tmp_path, "table_8_5") == "differs"
+    assert status(tmp_path, "figure_8_6") == "reproduced"  # its own claims still hold
+    save_q_predictions(q_summary(means=(-0.4, -1.2, -0.9)), tmp_path, None)
+    assert status(tmp_path, "figure_8_6") == "differs"
+    save_q_predictions(q_summary(), tmp_path, "Quick run", wiring="published")
+    meta = json.loads((tmp_path / "table_8_5_2016_wiring.json").read_text())
+    assert meta["key"] == "Table 8.5 (2016 wiring)" and meta["status"] == "differs"
+    assert meta["verdict"].startswith("Quick run: 2 of 2 testable claims hold")
+    assert (tmp_path / "figure_8_6_2016_wiring.png").exists()
+
+
+def test_the_2016_wiring_items_come_from_one_run_of_the_loop_with_that_wiring(tmp_path):
+    """A tiny run of the whole loop with wiring="published" and every side fit: each fit
+    used the 2016 wiring, and save_run_items saves every "(2016 wiring)" item of a run."""
+    from thesis_lib.experiments.chapter8 import side_fits, variant_config
+    from thesis_lib.rcnfq.online import OnlineConfig, run_online
+    from thesis_lib.results.chapter8_items import save_run_items, save_table_8_2_2016
+    from thesis_lib.results.registry import REGISTRY, WIRING_ITEMS, wiring_key
+
+    base = OnlineConfig(episode_length=24, iteration_scale=0.002, seed=1, torch_threads=1)
+    config = variant_config(base, wiring="published")
+    settings = {
+        "sweep_iterations": 2,
+        "sweep_every": 1,
+        "subset_steps": None,
+        "no_dropout_iterations": 2,
+        "no_dropout_every": 1,
+    }
+    fits = side_fits(config, settings)
+    run = run_online(config, tmp_path / "run", side_fits=tuple(fits.values()), progress=False)
+    histories = [*run.histories, *run.side_histories.values()]
+    assert len(histories) == 3 + len(fits)
+    assert {h.hyperparameters["wiring"] for h in histories} == {"published"}
+    made = save_run_items(run, fits, [-0.4, -0.35], tmp_path, "Quick run", "published")
+    save_table_8_2_2016(tmp_path)
+    for key in WIRING_ITEMS:
+        entry = REGISTRY[wiring_key(key, "published")]
+        assert all((tmp_path / name).exists() for name in entry.files), entry.key
+        meta = json.loads((tmp_path / f"{entry.artefact}.json").read_text())
+        assert meta["status"] == "differs", entry.key  # a quick run, or Table 8.2's activation
+        assert entry.thesis_values == REGISTRY[key].thesis_values
+    assert set(made) == {wiring_key(k, "published") for k in WIRING_ITEMS} - {
+        "Table 8.2 (2016 wiring)"
+    }
+    assert not list(tmp_path.glob("table_8_5.*"))  # the default wiring's items are untouched
+    plt.close("all")

@@ -20,14 +20,16 @@ from thesis_lib.data.layout_2016 import (
 
 def make_episode(n: int = 6, seed: int = 0, with_extras: bool = True) -> Episode:
     rng = np.random.default_rng(seed)
-    q = rng.normal(size=n).astype(np.float32)
-    q[::2] = np.nan  # random actions
+    q_taken = rng.normal(size=n).astype(np.float32)  # Q of the action taken, every step
+    q = q_taken.copy()
+    q[::2] = np.nan  # random actions: no greedy Q
     return Episode(
         frames=rng.integers(0, 256, (n + 1, 64, 64), dtype=np.uint8),
         actions=rng.integers(0, 4, n),
         rewards=rng.normal(size=n).astype(np.float32),
         epsilon=np.full(n, 0.5, dtype=np.float32) if with_extras else None,
         q_predicted=q if with_extras else None,
+        q_taken=q_taken if with_extras else None,
     )
 
 
@@ -61,13 +63,15 @@ def test_transitions_store_each_frame_once_and_map_s_to_s_prime():
         ({"actions": np.array([0, 1, 2, 3, 4, 0])}, r"actions\[4\] = 4 is not an action id"),
         ({"q_predicted": np.array([np.nan, 0, 0, np.inf, 0, 0])}, r"q_predicted\[3\] is .*inf"),
         ({"epsilon": np.full(6, 1.5)}, r"epsilon\[0\] = 1.5 is not a probability"),
+        ({"q_taken": np.array([0, 0, 0, 0, np.inf, 0])}, r"q_taken\[4\] is .*inf"),
+        ({"q_taken": np.zeros(5)}, r"q_taken has shape \(5,\), expected \(6,\)"),
+        ({"q_taken": np.zeros(6)}, r"q_taken\[1\] = 0\.0 but q_predicted\[1\] = .*greedy step"),
     ],
 )
 def test_episode_validation_names_the_array_and_index(change, message):
     good = make_episode()
-    fields = {
-        k: getattr(good, k) for k in ("frames", "actions", "rewards", "epsilon", "q_predicted")
-    }
+    names = ("frames", "actions", "rewards", "epsilon", "q_predicted", "q_taken")
+    fields = {k: getattr(good, k) for k in names}
     with pytest.raises(ExperienceFormatError, match=message):
         Episode(**{**fields, **change}, source="episode_x.npz")
 
@@ -94,6 +98,23 @@ def test_kit_format_round_trip_with_manifest(tmp_path):
     assert loaded.equals(data) and loaded.pixel_scaling == "uint8"
     with pytest.raises(FileExistsError):
         write_experience(data, tmp_path / "exp", generator="test")
+
+
+def test_q_taken_is_optional_and_files_written_before_it_existed_still_load(tmp_path):
+    data = make_set()
+    assert data.episodes[0].q_taken is not None  # a random step's Q is kept too
+    assert not np.isnan(data.episodes[0].q_taken[0]) and np.isnan(data.episodes[0].q_predicted[0])
+    old = ExperienceSet([make_episode(6, 0)])
+    old.episodes[0].q_taken = None
+    manifest = write_experience(old, tmp_path / "old", generator="test")
+    meta = json.loads(manifest.read_text())
+    assert meta["episodes"][0]["has_q_taken"] is False
+    for entry in meta["episodes"]:  # as a manifest from before q_taken existed
+        del entry["has_q_taken"]
+    manifest.write_text(json.dumps(meta))
+    loaded = load_experience(tmp_path / "old")
+    assert loaded.episodes[0].q_taken is None and loaded.equals(old)
+    assert not loaded.equals(ExperienceSet([make_episode(6, 0)]))  # q_taken counts in equals
 
 
 def test_kit_loader_detects_a_changed_file(tmp_path):
@@ -191,6 +212,7 @@ def test_plain_2016_files_in_a_zip_with_a_top_level_folder(tmp_path):
     for mine, theirs in zip(loaded, data, strict=True):
         np.testing.assert_array_equal(mine.frames, theirs.frames)
         np.testing.assert_array_equal(mine.q_predicted, theirs.q_predicted)
+        assert mine.q_taken is None  # the 2016 code saved no Q of random steps
 
 
 def test_episode_length_and_continuity_errors(tmp_path):

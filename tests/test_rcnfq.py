@@ -11,7 +11,7 @@ from thesis_lib.networks import QNetwork, preprocess_frames
 from thesis_lib.rcnfq.fit import FittedQ, KerasRMSprop, pattern_set
 from thesis_lib.rcnfq.hyperparameters import RCNFQHyperparameters, preset
 from thesis_lib.rcnfq.policy import select_action
-from thesis_lib.rcnfq.summaries import q_prediction_summary, reward_summary
+from thesis_lib.rcnfq.summaries import episode_mean_q, q_prediction_summary, reward_summary
 
 
 def random_transitions(n: int, seed: int = 0) -> Transitions:
@@ -253,10 +253,30 @@ def test_too_few_tuples_for_a_validation_split():
 def test_episode_summaries():
     rewards = reward_summary([np.array([1.0, -1.0, 0.5]), np.array([-0.5])])
     assert rewards["total_reward"].tolist() == [0.5, -0.5]
-    q = q_prediction_summary([np.array([0, 0, 2, 1])], [np.array([0.5, np.nan, -1.0, np.nan])])
-    forward = q[q.action == "forward"].iloc[0]
-    assert (forward["mean"], forward["action_count"]) == (0.5, 2)
-    assert np.isnan(q[q.action == "backward"].iloc[0]["mean"])
+    actions = [np.array([0, 0, 2, 1]), np.array([3, 3])]
+    greedy_q = [np.array([0.5, np.nan, -1.0, np.nan]), np.full(2, np.nan)]  # ep 2: ε = 1
+    taken_q = [np.array([0.5, 0.3, -1.0, 0.2]), np.full(2, np.nan)]
+    q = q_prediction_summary(actions, greedy_q, taken_q).set_index(["episode", "action"])
+    forward, backward = q.loc[(1, "forward")], q.loc[(1, "backward")]
+    # the thesis's statistic: every step that took forward, random ones too
+    assert (forward["mean"], forward["min"], forward["max"]) == pytest.approx((0.4, 0.3, 0.5))
+    assert (forward["action_count"], forward["q_steps"]) == (2, 2)
+    # the greedy-only view: forward's one greedy step, half of the episode's two
+    assert (forward["greedy_mean"], forward["greedy_count"], forward["greedy_share"]) == (
+        0.5,
+        1,
+        0.5,
+    )
+    assert backward["mean"] == pytest.approx(0.2) and np.isnan(backward["greedy_mean"])
+    assert backward["greedy_share"] == 0.0
+    right = q.loc[(2, "right")]  # the network did not run: counted, no statistics
+    assert right["action_count"] == 2 and np.isnan(right["mean"]) and right["q_steps"] == 0
+    assert np.isnan(right["greedy_share"])
+    means = episode_mean_q(q.reset_index())
+    assert means[1] == pytest.approx((0.5 + 0.3 - 1.0 + 0.2) / 4) and np.isnan(means[2])
+    assert episode_mean_q(q.reset_index(), "greedy_")[1] == pytest.approx(-0.25)
+    only_greedy = q_prediction_summary(actions[:1], greedy_q[:1])  # 2016 data: no q_taken
+    assert only_greedy["mean"].isna().all() and only_greedy["greedy_mean"].notna().any()
 
 
 def test_figures_and_tables_of_chapter_8(tmp_path):
@@ -283,8 +303,21 @@ def test_figures_and_tables_of_chapter_8(tmp_path):
         plots.figure_8_5([-0.3, -0.2]),
         plots.figure_8_7(history),
     ]
-    summary = q_prediction_summary([np.array([0, 1, 2, 3])], [np.array([0.1, np.nan, 0.3, 0.4])])
+    summary = q_prediction_summary(
+        [np.array([0, 1, 2, 3])],
+        [np.array([0.1, np.nan, 0.3, 0.4])],
+        [np.array([0.1, 0.2, 0.3, 0.4])],
+    )
     figures.append(plots.figure_8_6(summary))
+    panels = figures[-1].axes
+    assert [a.get_title().split(": ")[-1] for a in panels] == [
+        "all steps",
+        "greedy steps only",
+        "all steps",
+    ]
+    # the all-steps panel has a bar for backward (a random step), the greedy panel not
+    assert len(panels[0].get_legend_handles_labels()[1]) == 4
+    assert panels[1].get_legend_handles_labels()[1] == ["forward", "left", "right"]
     for k, figure in enumerate(figures):
         figure.savefig(tmp_path / f"f{k}.png")
         plt.close(figure)
@@ -303,8 +336,14 @@ def test_figures_and_tables_of_chapter_8(tmp_path):
     t85 = tables.table_8_5(summary)
     left4 = t85[(t85.Episode == 4) & (t85.Action == "left")].iloc[0]
     assert left4["thesis action_count"] == 4231 and left4["thesis min"] == -2.19
+    # (4231 - 0.2 * 5000 / 4) / (0.8 * 5000): the greedy share the thesis's counts imply
+    assert left4["thesis greedy_share (inferred)"] == pytest.approx(0.99525)
     first = t85[(t85.Episode == 1) & (t85.Action == "forward")].iloc[0]
     assert first["kit mean"] == pytest.approx(0.1) and first["thesis action_count"] == 1296
+    back = t85[(t85.Episode == 1) & (t85.Action == "backward")].iloc[0]
+    assert back["kit mean"] == pytest.approx(0.2) and np.isnan(back["kit greedy_mean"])
+    assert back["kit greedy_share"] == pytest.approx(0.0)
+    assert t85.columns[-3:].tolist() == ["kit greedy_mean", "kit greedy_min", "kit greedy_max"]
 
 
 def test_save_and_load_keep_the_q_function(tmp_path):
@@ -346,12 +385,65 @@ def test_experience_q_summary_reads_every_episode_and_tolerates_no_predictions()
 
     episodes = [
         SimpleNamespace(
-            actions=np.array([0, 0, 2]), q_predicted=np.array([0.5, 0.7, -1.0]), n_steps=3
+            actions=np.array([0, 0, 2]),
+            q_predicted=np.array([0.5, np.nan, -1.0]),
+            q_taken=np.array([0.5, 0.7, -1.0]),
+            n_steps=3,
         ),
-        SimpleNamespace(actions=np.array([1, 1]), q_predicted=None, n_steps=2),
+        SimpleNamespace(actions=np.array([1, 1]), q_predicted=None, q_taken=None, n_steps=2),
+        SimpleNamespace(actions=np.array([3]), q_predicted=np.array([0.1]), n_steps=1),  # no field
     ]
     q = experience_q_summary(SimpleNamespace(episodes=episodes))
     first = q[(q.episode == 1) & (q.action == "forward")].iloc[0]
     assert (first["mean"], first["max"], first["action_count"]) == (0.6, 0.7, 2)
+    assert first["greedy_max"] == 0.5
     second = q[(q.episode == 2) & (q.action == "backward")].iloc[0]
     assert second["action_count"] == 2 and np.isnan(second["mean"])
+    third = q[(q.episode == 3) & (q.action == "right")].iloc[0]
+    assert np.isnan(third["mean"]) and third["greedy_mean"] == pytest.approx(0.1)
+
+
+def test_the_2016_wiring_has_one_greedy_action_in_every_state():
+    """Without the ReLU after Dense 256, Q(s, a) = h(s) + c_a: the gaps between actions
+    are the same in every state, so the argmax never depends on the state."""
+    torch.manual_seed(0)
+    frames = torch.as_tensor(np.random.default_rng(0).integers(0, 256, (64, 64, 64), np.uint8))
+    greedy = {}
+    for wiring in ("thesis", "published"):
+        net = QNetwork(wiring=wiring).eval()
+        with torch.no_grad():
+            q = net.q_all(preprocess_frames(frames)).numpy()
+        gaps = q - q[:, :1]
+        greedy[wiring] = set(np.argmax(q, axis=1).tolist())
+        if wiring == "published":
+            np.testing.assert_allclose(gaps, np.broadcast_to(gaps[0], gaps.shape), atol=1e-5)
+        else:
+            assert np.ptp(gaps, axis=0).max() > 1e-3  # the ReLU makes the gaps state-dependent
+    assert len(greedy["published"]) == 1
+
+
+def test_recover_q_taken_fills_in_an_old_episode_from_the_agent_that_acted():
+    from thesis_lib.rcnfq.summaries import recover_q_taken
+
+    agent = FittedQ(hp())
+    rng = np.random.default_rng(4)
+    frames = rng.integers(0, 256, (41, 64, 64), dtype=np.uint8)
+    picks = [agent.act(frame, 0.5, rng) for frame in frames[:-1]]
+    old = Episode(
+        frames,
+        [a for a, _ in picks],
+        np.zeros(40),
+        epsilon=np.full(40, 0.5),
+        q_predicted=np.array([p for _, p in picks]),
+    )
+    recovered = recover_q_taken(old, agent, network_ran=True)
+    q = agent.q_values(frames[:-1])
+    np.testing.assert_allclose(recovered.q_taken, q[np.arange(40), old.actions], rtol=1e-5)
+    greedy = ~np.isnan(old.q_predicted)
+    assert 0 < greedy.sum() < 40
+    np.testing.assert_array_equal(recovered.q_taken[greedy], old.q_predicted[greedy])
+    random = Episode(frames, old.actions, np.zeros(40), q_predicted=np.full(40, np.nan))  # ε = 1
+    assert np.isnan(recover_q_taken(random, agent, network_ran=False).q_taken).all()
+    stranger = FittedQ(hp(seed=1))  # another network did not act in this episode
+    with pytest.warns(UserWarning, match="not the network that acted"):
+        assert recover_q_taken(old, stranger, network_ran=True).q_taken is None

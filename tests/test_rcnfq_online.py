@@ -12,11 +12,13 @@ import pytest
 import torch
 
 from environment.robot import link as robot_link
-from thesis_lib.data.kit_format import load_experience
+from thesis_lib.data.episodes import ExperienceSet
+from thesis_lib.data.kit_format import load_experience, write_experience
 from thesis_lib.rcnfq.fit import FittedQ
 from thesis_lib.rcnfq.hyperparameters import preset
 from thesis_lib.rcnfq.online import (
     OnlineConfig,
+    RunFolder,
     SideFit,
     evaluate_policy,
     make_transport,
@@ -52,9 +54,14 @@ def test_inprocess_and_zmq_transports_give_the_same_episodes():
         assert [len(h.train_loss) for h in run.histories] == [4]
         first, second = run.experience.episodes
         assert np.isnan(first.q_predicted).all()  # ε = 1: every action random
+        assert np.isnan(first.q_taken).all()  # ... and the network did not run
         greedy = ~np.isnan(second.q_predicted)
         assert 0 < greedy.sum() < 30  # ε = 0.5: some greedy, some random
         assert second.epsilon.tolist() == [0.5] * 30
+        # Q of the action taken on every step, random ones too, by the network that acted
+        q = run.agent.q_values(second.states)[np.arange(30), second.actions]
+        np.testing.assert_allclose(second.q_taken, q, rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(second.q_taken[greedy], second.q_predicted[greedy])
     # same seeds, same JPEG round trip, same actions: the same data either way
     for a, b in zip(inproc.experience.episodes, zmq_run.experience.episodes):
         assert a.equals(b)
@@ -74,6 +81,27 @@ def test_a_resumed_run_ends_exactly_where_an_uninterrupted_one_ends(tmp_path):
         assert torch.equal(a, b)
     with pytest.raises(ValueError, match="another config"):
         run_online(tiny(seed=4), tmp_path / "crashed", progress=False)
+
+
+def test_a_run_folder_from_before_q_taken_gets_it_back_from_the_agents_that_acted(tmp_path):
+    config = tiny()
+    whole = run_online(config, tmp_path / "run", progress=False)
+    folder = RunFolder(tmp_path / "run", config)
+    for i in range(config.episodes):  # make the folder look as an older kit wrote it
+        episode = folder.episode(i)[0].episodes[0]
+        episode.q_taken = None
+        write_experience(
+            ExperienceSet([episode]), folder.episode_dir(i), generator="old", overwrite=True
+        )
+    assert load_experience(folder.episode_dir(1)).episodes[0].q_taken is None
+    again = run_online(config, tmp_path / "run", progress=False)  # reads everything back
+    for old, new in zip(whole.experience.episodes, again.experience.episodes, strict=True):
+        np.testing.assert_allclose(new.q_taken, old.q_taken, rtol=1e-5, atol=1e-6)
+    assert np.isnan(again.experience.episodes[0].q_taken).all()  # ε = 1: no network ran
+    # recorded data (a replay) was driven by no agent of the run: nothing is recovered
+    recorded = ExperienceSet([folder.episode(i)[0].episodes[0] for i in range(2)])
+    replay = run_online(config, tmp_path / "replay", recorded=recorded, progress=False)
+    assert all(e.q_taken is None for e in replay.experience.episodes)
 
 
 @pytest.mark.long_running(seconds=32)

@@ -16,14 +16,30 @@ from PIL import Image
 from thesis_lib.kit.reference import make_reference
 from thesis_lib.paths import KIT_ROOT, REFERENCE_DIR
 from thesis_lib.results.artefacts import save_figure, save_table
-from thesis_lib.results.registry import REGISTRY
+from thesis_lib.results.registry import REGISTRY, WIRING_ITEMS, wiring_key
+
+NEWER_THAN_THE_REFERENCE = {wiring_key(key, "published") for key in WIRING_ITEMS}
+"""Items of notebooks the reference ran that were added after it was made: the 2016
+wiring's Chapter 8 items (issue 27). They join the checks below when data/reference/thesis
+is made again; :func:`test_items_newer_than_the_reference_are_really_not_in_it` then fails
+until this set is emptied, so it cannot hide an item the reference has."""
 
 
 def _reference_items():
     """The registry items of the notebooks the reference ran (it was made before notebook 04,
-    Chapter 7 on TORCS, existed; data/README.md)."""
+    Chapter 7 on TORCS, existed; data/README.md), less :data:`NEWER_THAN_THE_REFERENCE`."""
     ran = json.loads((REFERENCE_DIR / "run_metadata.json").read_text())["notebooks"]
-    return [e for e in REGISTRY.values() if e.notebook in ran]
+    return [
+        e for e in REGISTRY.values() if e.notebook in ran and e.key not in NEWER_THAN_THE_REFERENCE
+    ]
+
+
+def test_items_newer_than_the_reference_are_really_not_in_it():
+    for key in NEWER_THAN_THE_REFERENCE:
+        sidecar = REFERENCE_DIR / f"{REGISTRY[key].artefact}.json"
+        assert not sidecar.exists(), (
+            f"the reference now has {key!r}: remove it from NEWER_THAN_THE_REFERENCE"
+        )
 
 
 def test_the_reference_lists_all_items_and_every_file_it_names_exists():
@@ -96,6 +112,9 @@ def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(
     fits.mkdir(parents=True)
     history = {"train_loss": [1.0, 0.5], "validation_loss": [2.0, 1.5], "target_updates": [1]}
     (fits / "history.json").write_text(json.dumps(history))
+    wiring_2016 = run / "rcnfq_online_checkpoint_2016_wiring"
+    wiring_2016.mkdir()
+    (wiring_2016 / "episode_000.json").write_text(json.dumps({"episode": 1, "steps": 5}))
     import nbformat
 
     notebook = nbformat.v4.new_notebook()
@@ -125,6 +144,8 @@ def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(
     assert "data:image/gif;base64,R0lGODlh" in page  # the animation survives
     histories = pd.read_csv(out / "rcnfq_fit_histories.csv")
     assert list(histories["target_update"]) == [False, True]
+    assert pd.read_csv(out / "rcnfq_2016_wiring_episodes.csv")["steps"].tolist() == [5]
+    assert not (out / "rcnfq_2016_wiring_fit_histories.csv").exists()  # that run had no fits
     assert "This is the kit's thesis-scale reference run" in (out / "REPORT.md").read_text()
     meta = json.loads((out / "run_metadata.json").read_text())
     assert meta["reference"]["note"] == "made in a test"

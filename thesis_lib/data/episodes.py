@@ -9,9 +9,13 @@ frames plus per-step arrays:
 * :class:`Episode` -- one episode: ``frames`` uint8 ``(N + 1, 64, 64)`` (``frames[t]``
   is s_t and ``frames[t + 1]`` is s'_t), ``actions`` int64 ``(N,)`` in
   ``[0, n_actions)``, ``rewards`` float32 ``(N,)``, optional ``epsilon`` float32
-  ``(N,)`` (the exploration probability in force at each step) and optional
+  ``(N,)`` (the exploration probability in force at each step), optional
   ``q_predicted`` float32 ``(N,)`` (the predicted Q of the greedy action, NaN where
-  the action was random -- the 2016 ``q_predicted``).
+  the action was random -- the 2016 ``q_predicted``) and optional ``q_taken``
+  float32 ``(N,)`` (the predicted Q of the action taken, random or greedy, on every
+  step where the network ran; NaN where it did not, e.g. an ε = 1 episode). Table
+  8.5's counts show the thesis computed its statistics from the latter
+  (:mod:`thesis_lib.rcnfq.summaries`); the 2016 code saved only the former.
 * :class:`ExperienceSet` -- the replay buffer D: a list of episodes. ``append`` is
   all-or-nothing; :meth:`ExperienceSet.transitions` gives the compact
   :class:`Transitions` that :class:`thesis_lib.rcnfq.fit.FittedQ` trains on, and
@@ -134,6 +138,7 @@ class Episode:
     rewards: np.ndarray
     epsilon: np.ndarray | None = None
     q_predicted: np.ndarray | None = None
+    q_taken: np.ndarray | None = None
     source: str = "<memory>"
     n_actions: int = N_ACTIONS
 
@@ -176,6 +181,24 @@ class Episode:
                 )
         if self.q_predicted is not None:
             self.q_predicted = self._per_step("q_predicted", self.q_predicted, n, allow_nan=True)
+        if self.q_taken is not None:
+            self.q_taken = self._per_step("q_taken", self.q_taken, n, allow_nan=True)
+            self._check_q_taken_agrees()
+
+    def _check_q_taken_agrees(self) -> None:
+        """On a greedy step (``q_predicted`` not NaN) both arrays hold the Q of the action
+        taken, so they must be equal there."""
+        if self.q_predicted is None:
+            return
+        greedy = ~np.isnan(self.q_predicted)
+        bad = greedy & ~(self.q_taken == self.q_predicted)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ExperienceFormatError(
+                f"{self.source}: q_taken[{i}] = {float(self.q_taken[i])} but q_predicted[{i}] = "
+                f"{float(self.q_predicted[i])}; on a greedy step both are the predicted Q of the "
+                "action taken and must be equal"
+            )
 
     def _per_step(self, name: str, values: Any, n: int, allow_nan: bool) -> np.ndarray:
         values = np.asarray(values)
@@ -212,7 +235,7 @@ class Episode:
         return self.states, self.actions, self.rewards, self.next_states
 
     def equals(self, other: Episode) -> bool:
-        """Exact equality of every array (NaN in ``q_predicted`` equals NaN)."""
+        """Exact equality of every array (NaN in ``q_predicted`` and ``q_taken`` equals NaN)."""
 
         def same(x: np.ndarray | None, y: np.ndarray | None) -> bool:
             if x is None or y is None:
@@ -223,7 +246,7 @@ class Episode:
 
         return all(
             same(getattr(self, n), getattr(other, n))
-            for n in ("frames", "actions", "rewards", "epsilon", "q_predicted")
+            for n in ("frames", "actions", "rewards", "epsilon", "q_predicted", "q_taken")
         )
 
 

@@ -2,8 +2,9 @@
 
 A directory holding ``episode_000.npz``, ``episode_001.npz``, ... (numpy ``.npz``,
 compressed, no pickled objects) with the arrays ``frames``, ``actions``,
-``rewards`` and, when known, ``epsilon`` and ``q_predicted`` (the fields of
-:class:`~thesis_lib.data.episodes.Episode`); and a ``manifest.json``::
+``rewards`` and, when known, ``epsilon``, ``q_predicted`` and ``q_taken`` (the fields
+of :class:`~thesis_lib.data.episodes.Episode`; ``q_taken`` is new, so files written
+before it existed simply lack it and still load); and a ``manifest.json``::
 
     {"format": "thesis-kit-experience", "format_version": 1,
      "generator": "...", "seed": 0, "created_utc": "...",
@@ -13,7 +14,8 @@ compressed, no pickled objects) with the arrays ``frames``, ``actions``,
      "action_names": ["forward", "backward", "left", "right"],
      "counts": {"episodes": E, "steps": N, "frames": N + E},
      "episodes": [{"file": "episode_000.npz", "sha256": "...", "n_steps": ...,
-                   "n_frames": ..., "has_epsilon": true, "has_q_predicted": true}],
+                   "n_frames": ..., "has_epsilon": true, "has_q_predicted": true,
+                   "has_q_taken": true}],
      "extras": {...}}
 
 The manifest is written last, so a directory with a manifest is complete.
@@ -40,6 +42,7 @@ FORMAT_NAME = "thesis-kit-experience"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 KIT_PIXEL_SCALING = "uint8 gray levels 0..255 (networks apply (x - 128) / 128)"
+OPTIONAL_ARRAYS = ("epsilon", "q_predicted", "q_taken")
 
 
 def _sha256(path: Path) -> str:
@@ -92,6 +95,8 @@ def write_experience(
                 arrays["epsilon"] = episode.epsilon
             if episode.q_predicted is not None:
                 arrays["q_predicted"] = episode.q_predicted
+            if episode.q_taken is not None:
+                arrays["q_taken"] = episode.q_taken
             np.savez_compressed(tmp / name, **arrays)
             entries.append(
                 {
@@ -101,6 +106,7 @@ def write_experience(
                     "n_frames": len(episode.frames),
                     "has_epsilon": episode.epsilon is not None,
                     "has_q_predicted": episode.q_predicted is not None,
+                    "has_q_taken": episode.q_taken is not None,
                 }
             )
         extras = {}
@@ -174,7 +180,7 @@ def load_experience(directory: str | Path, verify: bool = True) -> ExperienceSet
         for key in ("frames", "actions", "rewards"):
             if key not in arrays:
                 raise ExperienceFormatError(f"{path}: array {key!r} is missing")
-        unknown = set(arrays) - {"frames", "actions", "rewards", "epsilon", "q_predicted"}
+        unknown = set(arrays) - {"frames", "actions", "rewards", *OPTIONAL_ARRAYS}
         if unknown:
             raise ExperienceFormatError(f"{path}: unexpected arrays {sorted(unknown)}")
         episode = Episode(
@@ -183,6 +189,7 @@ def load_experience(directory: str | Path, verify: bool = True) -> ExperienceSet
             rewards=arrays["rewards"],
             epsilon=arrays.get("epsilon"),
             q_predicted=arrays.get("q_predicted"),
+            q_taken=arrays.get("q_taken"),
             source=str(path),
             n_actions=n_actions,
         )

@@ -6,8 +6,17 @@ The published experiment code saved NumPy files ``D_s`` ``(N, 1, 64, 64)`` float
 :func:`load_2016_layout` reads them from a folder or a zip (such as the released
 ``experience_tuples.zip``, also with one top-level folder) and detects the pixel
 scaling they carry (:data:`PIXEL_SCALINGS`); :func:`write_2016_layout` writes
-them, plus two kit extras (``kit_episode_lengths.npy``, ``kit_epsilon.npy``) that
-make the round trip kit -> 2016 -> kit exact. The meaning of
+them, plus three kit extras (``kit_episode_lengths.npy``, ``kit_epsilon.npy``,
+``kit_q_taken.npy``) that make the round trip kit -> 2016 -> kit exact.
+
+**The Q of random steps.** The 2016 code saved ``q_predicted`` only: the Q of each
+greedy action, NaN where the action was random. Table 8.5 as the thesis computed it
+needs the Q of the action taken on every step, random ones too (the kit's
+``q_taken``), and that is not in the 2016 files. Data in this layout from anywhere
+but the kit's writer therefore loads with ``q_taken = None``: its Table 8.5 has the
+greedy-only columns and NaN in the all-steps ones
+(:func:`thesis_lib.rcnfq.summaries.q_prediction_summary`). Nothing is guessed: a
+random step's Q cannot be recovered without the network that acted. The meaning of
 ``episode_r_history`` is not documented; it is carried through untouched in
 ``ExperienceSet.extras``.
 """
@@ -52,7 +61,7 @@ change it)."""
 
 LAYOUT_2016_REQUIRED = ("D_s", "D_a", "D_r", "D_s_prime")
 LAYOUT_2016_OPTIONAL = ("episode_r_history", "q_predicted")
-KIT_EXTRAS_2016 = ("kit_episode_lengths", "kit_epsilon")
+KIT_EXTRAS_2016 = ("kit_episode_lengths", "kit_epsilon", "kit_q_taken")
 
 
 # ---------------------------------------------------------------------------
@@ -269,10 +278,10 @@ def load_2016_layout(
     s, sp = s[:, 0], sp[:, 0]
     q_predicted = _per_tuple(source, "q_predicted", n)
     epsilon = _per_tuple(source, "kit_epsilon", n)
+    q_taken = _per_tuple(source, "kit_q_taken", n)
     lengths = _episode_lengths(source, s, sp, n, episode_length)
-    episodes = _episodes(
-        source, path, s, sp, actions, rewards, lengths, epsilon, q_predicted, n_actions
-    )
+    per_step = {"epsilon": epsilon, "q_predicted": q_predicted, "q_taken": q_taken}
+    episodes = _episodes(source, path, s, sp, actions, rewards, lengths, per_step, n_actions)
     extras = {}
     if "episode_r_history" in source.files:
         extras["episode_r_history"] = source.load("episode_r_history")
@@ -315,7 +324,8 @@ def _actions_and_rewards(source: _Source, n_actions: int) -> tuple[np.ndarray, n
 
 
 def _per_tuple(source: _Source, stem: str, n: int) -> np.ndarray | None:
-    """An optional per-tuple array (``q_predicted``, ``kit_epsilon``), or None when absent."""
+    """An optional per-tuple array (``q_predicted``, ``kit_epsilon``, ``kit_q_taken``), or
+    None when absent."""
     if stem not in source.files:
         return None
     values = source.load(stem)
@@ -324,8 +334,10 @@ def _per_tuple(source: _Source, stem: str, n: int) -> np.ndarray | None:
     return values
 
 
-def _episodes(source, path, s, sp, actions, rewards, lengths, epsilon, q_predicted, n_actions):
-    """The tuples cut into episodes of ``lengths``; within one, s'_t must be s_{t+1}."""
+def _episodes(source, path, s, sp, actions, rewards, lengths, per_step, n_actions):
+    """The tuples cut into episodes of ``lengths``; within one, s'_t must be s_{t+1}.
+    ``per_step`` maps an optional Episode field (``epsilon``, ``q_predicted``, ``q_taken``)
+    to its array over all tuples, or None."""
     episodes = []
     start = 0
     for k, length in enumerate(lengths):
@@ -342,8 +354,7 @@ def _episodes(source, path, s, sp, actions, rewards, lengths, epsilon, q_predict
                 frames=np.concatenate([s[start : start + 1], sp[start:stop]]),
                 actions=actions[start:stop],
                 rewards=rewards[start:stop],
-                epsilon=None if epsilon is None else epsilon[start:stop],
-                q_predicted=None if q_predicted is None else q_predicted[start:stop],
+                **{k: None if v is None else v[start:stop] for k, v in per_step.items()},
                 source=f"{path} (episode {k}, tuples {start}..{stop - 1})",
                 n_actions=n_actions,
             )
@@ -398,8 +409,9 @@ def write_2016_layout(
     ``D_s``/``D_s_prime`` are float32 ``(N, 1, 64, 64)`` in ``pixel_scaling``
     (``"wrapped"`` reproduces what the 2016 code saved). ``q_predicted`` is written
     when every episode has it (NaN where random) and ``episode_r_history`` when it
-    is in ``experience.extras``. The kit extras ``kit_episode_lengths`` and
-    ``kit_epsilon`` make :func:`load_2016_layout` give back the same episodes.
+    is in ``experience.extras``. The kit extras ``kit_episode_lengths``,
+    ``kit_epsilon`` and ``kit_q_taken`` (each when every episode has it) make
+    :func:`load_2016_layout` give back the same episodes.
     """
     path = Path(path)
     if path.exists() and not overwrite:
@@ -418,6 +430,8 @@ def write_2016_layout(
         arrays["q_predicted"] = np.concatenate([e.q_predicted for e in experience.episodes])
     if all(e.epsilon is not None for e in experience.episodes):
         arrays["kit_epsilon"] = np.concatenate([e.epsilon for e in experience.episodes])
+    if all(e.q_taken is not None for e in experience.episodes):
+        arrays["kit_q_taken"] = np.concatenate([e.q_taken for e in experience.episodes])
     if "episode_r_history" in experience.extras:
         arrays["episode_r_history"] = np.asarray(experience.extras["episode_r_history"])
     if path.suffix == ".zip":

@@ -10,7 +10,10 @@
   Figures 8.3 and 8.4, and Figure 8.7 without dropout beside the same fit with
   dropout.
 * :func:`beats_random` and :func:`overfitting_pattern` -- what "reproduced"
-  means for Table 8.4 / Figure 8.5 and for Figure 8.7.
+  means for Table 8.4 / Figure 8.5 and for Figure 8.7; :func:`table_8_5_claims` and
+  :func:`figure_8_6_claims` -- Section 8.3.3's claims about Table 8.5 and Figure 8.6,
+  tested on a run's Q summary (and on the thesis's own numbers by the same rule).
+* :func:`wiring_summary` -- the loop with Table 8.2's wiring beside the 2016 code's.
 * :func:`variant_config`, :func:`run_variant` and :func:`variant_summary` -- the
   loop with one setting changed, in its own folder, for the exercises: e.g.
   ``run_variant(config, results, softmax_temperature=0.1)``.
@@ -40,11 +43,13 @@ from thesis_lib.data.episodes import ExperienceSet
 from thesis_lib.data.kit_format import load_experience, write_experience
 from thesis_lib.data.layout_2016 import load_2016_layout
 from thesis_lib.experiments.budgets import RCNFQ, rcnfq_settings
+from thesis_lib.experiments.claims import Claim
 from thesis_lib.experiments.variants import settings_label, split_settings
 from thesis_lib.paths import EXPERIENCE_DIR
 from thesis_lib.rcnfq.history import FitHistory
 from thesis_lib.rcnfq.hyperparameters import RCNFQHyperparameters, preset
 from thesis_lib.rcnfq.online import OnlineConfig, OnlineRun, SideFit, run_online
+from thesis_lib.rcnfq.summaries import episode_mean_q, experience_q_summary
 
 SWEEP_LEARNING_RATES = (1e-3, 2.5e-4, 1e-4, 2.5e-5)
 """Table 8.3's learning rates."""
@@ -176,6 +181,95 @@ def overfitting_pattern(history: FitHistory, early: float = 0.2) -> tuple[bool, 
     return bool(falls and rises), text
 
 
+SINGLE_FAVOURITE_SHARE = 0.95
+"""Section 8.3.3's "preferred the single action of turning left": one action on at least
+this share of the last episode's greedy steps. The thesis's counts imply 98.5-99.5 % for
+"left" in episodes 2-4 (:func:`thesis_lib.results.registry.thesis_q_frame`)."""
+
+
+def table_8_5_claims(summary: pd.DataFrame) -> list[Claim]:
+    """Section 8.3.3's claims about Table 8.5, tested on a
+    :func:`~thesis_lib.rcnfq.summaries.q_prediction_summary` (or the thesis's own frame):
+
+    * ``single_favourite`` -- "the robot usually preferred the single action of turning
+      left" (and Section 9.3, "prefer one particular action"): in the last episode one
+      action took at least :data:`SINGLE_FAVOURITE_SHARE` of the greedy steps;
+    * ``forward_higher`` -- "although the 'turn left' action was chosen most frequently,
+      when the 'forward' action was chosen, it had a higher mean and maximum predicted
+      Q-value": in the last episode forward's mean and maximum Q of the action taken
+      (all steps) exceed those of the action chosen most often apart from forward.
+    """
+    last = summary[summary["episode"] == summary["episode"].max()].set_index("action")
+    shares = last["greedy_share"].astype(float)
+    statement = (
+        f"a single favourite action on at least {SINGLE_FAVOURITE_SHARE:.0%} of the last "
+        "episode's greedy steps"
+    )
+    if shares.notna().any():
+        favourite, share = shares.idxmax(), float(shares.max())
+        listed = ", ".join(f"{a} {v:.1%}" for a, v in shares.items())
+        single = Claim(
+            "single_favourite",
+            statement,
+            share >= SINGLE_FAVOURITE_SHARE,
+            f"'{favourite}' on {share:.1%} of the greedy steps; {listed}",
+        )
+    else:
+        single = Claim("single_favourite", statement, None, "no greedy step in the last episode")
+    rival = last.drop(index="forward")["action_count"].astype(float).idxmax()
+    f, r = last.loc["forward"], last.loc[rival]
+    statement = (
+        "in the last episode forward had a higher mean and maximum Q than the action chosen "
+        "most often apart from it"
+    )
+    numbers = (
+        f"forward mean {f['mean']:.3f}, max {f['max']:.3f}; '{rival}' ({int(r['action_count'])}"
+        f" steps) mean {r['mean']:.3f}, max {r['max']:.3f}"
+    )
+    if np.isnan([f["mean"], f["max"], r["mean"], r["max"]]).any():
+        forward = Claim("forward_higher", statement, None, "no Q of the action taken recorded")
+    else:
+        holds = bool(f["mean"] > r["mean"] and f["max"] > r["max"])
+        forward = Claim("forward_higher", statement, holds, numbers)
+    return [single, forward]
+
+
+def figure_8_6_claims(summary: pd.DataFrame) -> list[Claim]:
+    """Section 8.3.3's claims about Figure 8.6, tested like :func:`table_8_5_claims`:
+
+    * ``means_fall`` -- the mean predicted Q over all steps
+      (:func:`~thesis_lib.rcnfq.summaries.episode_mean_q`) falls from each episode with
+      predictions to the next (the thesis's Table 8.5 gives -0.46, -1.03, -1.18);
+    * ``range_stays_wide`` -- the predictions "did not converge on a single narrow
+      prediction range": the last episode's spread (max - min of Q over all its steps)
+      is at least half of the first predicted episode's. A wide range shows that Q
+      varies with the state; it does not show that the greedy action does (with the
+      2016 wiring Q(s, a) = h(s) + c_a varies while its argmax never changes).
+    """
+    means = episode_mean_q(summary).dropna()
+    statement = "the mean predicted Q falls from each episode to the next"
+    if len(means) < 2:
+        fall = Claim("means_fall", statement, None, "fewer than 2 episodes with predictions")
+    else:
+        path = " -> ".join(f"{m:.3f} (episode {e})" for e, m in means.items())
+        fall = Claim("means_fall", statement, bool(np.all(np.diff(means) < 0)), path)
+    by_episode = summary.groupby("episode")
+    spread = (by_episode["max"].max() - by_episode["min"].min()).dropna()
+    statement = "the range of predictions stays wide (last spread at least half the first)"
+    if len(spread) < 2:
+        wide = Claim("range_stays_wide", statement, None, "fewer than 2 episodes with predictions")
+    else:
+        first, last = float(spread.iloc[0]), float(spread.iloc[-1])
+        wide = Claim(
+            "range_stays_wide",
+            statement,
+            last >= 0.5 * first,
+            f"spread {first:.3f} in episode {spread.index[0]}, {last:.3f} in episode "
+            f"{spread.index[-1]}",
+        )
+    return [fall, wide]
+
+
 # ---------------------------------------------------------------------------
 # Variants: the loop with settings changed (the exercises)
 # ---------------------------------------------------------------------------
@@ -242,6 +336,24 @@ def variant_summary(runs: dict[str, OnlineRun]) -> pd.DataFrame:
             row[f"% {action} (last ep)"] = round(100 * float(np.mean(last == a)), 1)
         rows.append(row)
     return pd.DataFrame(rows).set_index("run")
+
+
+def wiring_summary(runs: dict[str, OnlineRun]) -> pd.DataFrame:
+    """:func:`variant_summary` of ``runs`` (e.g. Table 8.2's wiring and the 2016 code's)
+    with, per episode, the favourite greedy action and its share of the greedy steps and
+    the mean predicted Q over all steps (Table 8.5's statistic)."""
+    table = variant_summary(runs)
+    for name, run in runs.items():
+        summary = experience_q_summary(run.experience)
+        for episode, rows in summary.groupby("episode"):
+            shares = rows.set_index("action")["greedy_share"].astype(float)
+            if shares.notna().any():
+                table.loc[name, f"greedy favourite ep {episode}"] = (
+                    f"{shares.idxmax()} {shares.max():.0%}"
+                )
+        for episode, mean in episode_mean_q(summary).dropna().items():
+            table.loc[name, f"mean Q ep {episode}"] = round(float(mean), 3)
+    return table
 
 
 # ---------------------------------------------------------------------------

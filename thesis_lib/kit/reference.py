@@ -25,8 +25,9 @@ best CNN and controller vectors."""
 LEFT_OUT = (
     "checkpoints/ (GA checkpoints: their logbooks are exported as CSV)",
     (
-        "rcnfq_online_checkpoint/ (agents, episode frames, fit checkpoints: the fits' "
-        "histories and the episodes' summaries are exported as CSV)"
+        "rcnfq_online_checkpoint/ and rcnfq_online_checkpoint_2016_wiring/ (agents, episode "
+        "frames, fit checkpoints: the fits' histories and the episodes' summaries are exported "
+        "as CSV)"
     ),
     "experience_tuples/ (regenerable: notebook 03 writes them again)",
     "variants/ (the exercises' runs)",
@@ -35,9 +36,17 @@ LEFT_OUT = (
 )
 
 
-def _fit_histories(run_dir: Path) -> list[dict[str, Any]]:
+RCNFQ_RUN_FOLDERS = {
+    "rcnfq": "rcnfq_online_checkpoint",
+    "rcnfq_2016_wiring": "rcnfq_online_checkpoint_2016_wiring",
+}
+"""Notebook 03's run folders (Table 8.2's wiring, the 2016 code's), by the prefix of the
+CSV files their fits' histories and episodes' summaries are exported to."""
+
+
+def _fit_histories(folder: Path) -> list[dict[str, Any]]:
     rows = []
-    for path in sorted((run_dir / "rcnfq_online_checkpoint" / "fits").glob("*/history.json")):
+    for path in sorted((folder / "fits").glob("*/history.json")):
         h = json.loads(path.read_text())
         updates = set(h.get("target_updates", []))
         for i, (train, val) in enumerate(zip(h["train_loss"], h["validation_loss"])):
@@ -53,9 +62,9 @@ def _fit_histories(run_dir: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _episode_summaries(run_dir: Path) -> list[dict[str, Any]]:
+def _episode_summaries(folder: Path) -> list[dict[str, Any]]:
     rows = []
-    for path in sorted((run_dir / "rcnfq_online_checkpoint").glob("episode_*.json")):
+    for path in sorted(folder.glob("episode_*.json")):
         e = json.loads(path.read_text())
         parts = e.pop("reward_parts", {}) or {}
         rows.append({**e, **{f"reward {k}": v for k, v in parts.items()}})
@@ -112,7 +121,8 @@ def make_reference(
 
     Keeps the files of :data:`KEPT_SUFFIXES` (PNGs re-saved losslessly with the
     smallest encoding, executed notebooks as pages, :func:`notebook_page`), exports the RC-NFQ fits' histories and the episodes'
-    summaries as ``rcnfq_fit_histories.csv`` and ``rcnfq_episodes.csv``, leaves
+    summaries as ``rcnfq_fit_histories.csv`` and ``rcnfq_episodes.csv`` (and
+    ``rcnfq_2016_wiring_*.csv`` for the 2016 wiring's run, :data:`RCNFQ_RUN_FOLDERS`), leaves
     out :data:`LEFT_OUT`, adds ``note`` and the list of what was left out to
     ``run_metadata.json`` and writes the reference's own REPORT. ``out_dir`` is
     emptied first. Returns the files written.
@@ -143,12 +153,13 @@ def make_reference(
             notebook_page(path, out / f"{path.stem}.html")
         else:
             shutil.copy2(path, out / path.name)
-    for name, rows in (
-        ("rcnfq_fit_histories.csv", _fit_histories(run_dir)),
-        ("rcnfq_episodes.csv", _episode_summaries(run_dir)),
-    ):
-        if rows:
-            pd.DataFrame(rows).to_csv(out / name, index=False)
+    for prefix, folder in RCNFQ_RUN_FOLDERS.items():
+        for name, rows in (
+            (f"{prefix}_fit_histories.csv", _fit_histories(run_dir / folder)),
+            (f"{prefix}_episodes.csv", _episode_summaries(run_dir / folder)),
+        ):
+            if rows:
+                pd.DataFrame(rows).to_csv(out / name, index=False)
     for run in meta.get("notebooks", {}).values():
         run["output"] = f"{Path(run['output']).stem}.html"
     meta["reference"] = {"note": note, "left_out": list(LEFT_OUT)}

@@ -242,6 +242,7 @@ def first_steps(experience: ExperienceSet, max_steps: int) -> ExperienceSet:
             rewards=e.rewards[:max_steps],
             epsilon=None if e.epsilon is None else e.epsilon[:max_steps],
             q_predicted=None if e.q_predicted is None else e.q_predicted[:max_steps],
+            q_taken=None if e.q_taken is None else e.q_taken[:max_steps],
             source=e.source,
         )
         for e in experience.episodes

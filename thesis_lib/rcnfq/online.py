@@ -2,8 +2,10 @@
 
 :func:`rc_nfq` is Algorithm 3 itself. For each of α_eps episodes it runs α_len
 time steps choosing actions ε-greedily from the current Q (lines 8-13),
-recording per step the action a, the reward r, the ε in force and the predicted
-Q of a greedy action (NaN for a random one, the 2016 ``q_predicted``). It
+recording per step the action a, the reward r, the ε in force, the predicted
+Q of a greedy action (NaN for a random one, the 2016 ``q_predicted``) and the
+predicted Q of the action taken, random or greedy (``q_taken``, NaN only when ε = 1
+and the network does not run; Table 8.5's statistic). It
 appends the episode to the replay buffer D (line 14) and fits Q (lines 15-24)
 with the settings Chapter 8 chose for that batch (Section 8.3.2):
 
@@ -91,6 +93,7 @@ from thesis_lib.rcnfq.history import FitHistory
 from thesis_lib.rcnfq.hyperparameters import RCNFQHyperparameters, preset
 from thesis_lib.rcnfq.jobs import FitJob, FitRunner
 from thesis_lib.rcnfq.policy import select_action
+from thesis_lib.rcnfq.summaries import recover_q_taken
 
 THESIS_FIT_PRESETS = ("batch1", "batch2", "batch3")
 """Section 8.3.2: the settings kept after episodes 1, 2 and 3."""
@@ -251,6 +254,7 @@ def run_episode(
     actions = np.empty(n, dtype=np.int64)
     rewards = np.empty(n, dtype=np.float32)
     q_pred = np.empty(n, dtype=np.float32)
+    q_taken = np.full(n, np.nan, dtype=np.float32)
     parts = no_reward_parts()
     bumper_steps = 0
     start = time.perf_counter()
@@ -270,6 +274,8 @@ def run_episode(
             a, q_a = select_action(q, epsilon, rng, config.softmax_temperature)
             frames[t + 1], rewards[t], info = transport.step(a)
             actions[t], q_pred[t] = a, q_a
+            if epsilon < 1.0:
+                q_taken[t] = q[a]
             bumper_steps += bool(info.get("bumper", False))
             for key in parts:
                 parts[key] += float(info.get("reward_parts", {}).get(key, 0.0))
@@ -283,6 +289,7 @@ def run_episode(
         rewards=rewards,
         epsilon=np.full(n, epsilon, dtype=np.float32),
         q_predicted=q_pred,
+        q_taken=q_taken,
         source=f"online episode {episode + 1}",
     )
     info = {
@@ -362,7 +369,7 @@ class RunFolder:
 class OnlineRun:
     """What the online loop produced: D, the agent, and the per-episode records.
 
-    ``experience.episodes[i]`` carries a, r, ε and q_predicted of episode i;
+    ``experience.episodes[i]`` carries a, r, ε, q_predicted and q_taken of episode i;
     ``histories[k]`` is the loop's fit after episode k; ``side_histories[name]``
     each :class:`SideFit`'s; ``episode_info[i]`` holds the reward parts, bumper
     steps and wall time of episode i.
@@ -385,6 +392,9 @@ class OnlineRun:
     def q_predicted_per_episode(self) -> list[np.ndarray]:
         return [e.q_predicted for e in self.experience.episodes]
 
+    def q_taken_per_episode(self) -> list[np.ndarray | None]:
+        return [e.q_taken for e in self.experience.episodes]
+
 
 def rc_nfq(
     config: OnlineConfig,
@@ -393,12 +403,16 @@ def rc_nfq(
     side_fits: tuple[SideFit, ...] = (),
     progress: bool = True,
     stop_after_stage: int | None = None,
+    recover_q: bool = True,
 ) -> OnlineRun:
     """Algorithm 3 (RC-NFQ), lines 2-26, with each step's result kept in ``folder``.
 
     An episode or fit already in the folder is read back instead of run again;
     ``stop_after_stage`` stops after that many new episodes and loop fits, as if the
-    run crashed there.
+    run crashed there. An episode the folder holds without ``q_taken`` (recorded
+    before the loop kept it) gets it recomputed from the agent that acted in it, the
+    current one, when ``recover_q`` (:func:`thesis_lib.rcnfq.summaries.recover_q_taken`;
+    False for recorded data, which no agent of this run drove).
     """
     start = time.perf_counter()
     agent = FittedQ(config.fit_hyperparameters(0))  # lines 2-4: Q, Q̂ = Q
@@ -420,6 +434,9 @@ def rc_nfq(
                 folder.save_episode(i, episode, info)
                 new_stages += 1
             episode, info = folder.episode(i)
+            if recover_q and episode.episodes[0].q_taken is None:
+                network_ran = config.epsilon_schedule[i] < 1.0
+                episode = ExperienceSet([recover_q_taken(episode.episodes[0], agent, network_ran)])
             experience.append(episode)  # line 14: append D~ to D
             episode_info.append(info)
             if i >= config.n_fits():
@@ -496,7 +513,7 @@ def run_online(
                     folder.save_episode(i, episode, summarize_episode(episode, i, 0.0))
         client = stack.enter_context(connect(scheduler))
         fits = stack.enter_context(FitRunner(workers, progress, client=client))
-        return rc_nfq(config, folder, fits, side_fits, progress, stop_after_stage)
+        return rc_nfq(config, folder, fits, side_fits, progress, stop_after_stage, recorded is None)
 
 
 def summarize_episode(episode: Episode, index: int, seconds: float) -> dict[str, Any]:

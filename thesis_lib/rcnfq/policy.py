@@ -2,8 +2,9 @@
 
 :func:`select_action` is ε-greedy selection, with softmax(Q / T) as the option
 Section 9.3 proposes; it returns the predicted Q of a greedy action and NaN for a
-random one, like the 2016 ``q_predicted``. :func:`q_all_frames` gives Q(s, ·) of many
-frames in chunks.
+random one, like the 2016 ``q_predicted`` (the online loop keeps the Q of the action
+taken on every step beside it, ``q_taken``, for Table 8.5). :func:`q_all_frames` gives
+Q(s, ·) of many frames in chunks.
 """
 
 from __future__ import annotations

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from thesis_lib.experiments.claims import Claim, claim_values, describe
 from thesis_lib.networks import CNNCompressor
 from thesis_lib.results import artefacts
 from thesis_lib.results.plots.architecture import architecture_diagram
@@ -200,10 +201,14 @@ def save_figure_7_4(
 ) -> tuple[Any, str]:
     """Figure 7.4 (or ``key``): the RNN controller's fitness per generation for each (α3, α1).
 
-    At the thesis's scale it is reproduced when the best configuration is one of the
-    thesis's two best (0.20/10 or 0.02/2) and reaches 80 % of the built-in driver's
-    fitness on the same world (the thesis's own best values exceed what a strict
-    10 km/h limit allows, so the driver is the yardstick).
+    The verdict gives the absolute scale (the best configuration's share of the built-in
+    driver's fitness on the same world: the thesis's own best values exceed what a
+    strict 10 km/h limit allows, so the driver is the yardstick) and tests each of
+    Section 7.6.2's claims (:func:`figure_7_4_claims`). At the thesis's scale it is
+    reproduced when the best configuration is one of the thesis's two best (0.20/10 or
+    0.02/2), reaches 80 % of the driver, and every claim the runs can test holds (at least
+    one). A run of the whole grid at the thesis's budget can test all six; a grid of
+    fewer configurations (the TORCS notebook's) only those about the ones it ran.
     """
     thesis = item(key).thesis_values
     thesis_best = {
@@ -218,9 +223,12 @@ def save_figure_7_4(
     best_key = max(runs, key=lambda k: runs[k].best_fitness)
     best = runs[best_key].best_fitness
     ratio = best / driver_fitness
+    claims = figure_7_4_claims(frames, threshold, scaled_down)
     if scaled_down is None:
         top = thesis_best.get((0.20, 10))
-        status = "reproduced" if best_key in ((0.20, 10), (0.02, 2)) and ratio >= 0.8 else "differs"
+        scale_ok = best_key in ((0.20, 10), (0.02, 2)) and ratio >= 0.8
+        tested = [c.holds for c in claims if c.holds is not None]
+        status = "reproduced" if scale_ok and tested and all(tested) else "differs"
         verdict = (
             f"Best {best:.1f} with mutpb {best_key[0]:.2f}/tournament {best_key[1]} ({ratio:.0%} "
             f"of the built-in driver's {driver_fitness:.1f}); the thesis's {top} (0.20/10) "
@@ -233,11 +241,194 @@ def save_figure_7_4(
             f"{scaled_down}, not a reproduction: best {best:.1f} ({best_key[0]:.2f}/"
             f"{best_key[1]}), {ratio:.0%} of the built-in driver under the same short episode."
         )
+    verdict += f" Section 7.6.2's claims: {describe(claims)}"
     values = {
         "best": best,
         "best_configuration": f"{best_key[0]:.2f}/{best_key[1]}",
         "driver": driver_fitness,
         **{f"best {a:.2f}/{t}": r.best_fitness for (a, t), r in sorted(runs.items())},
+        **claim_values(claims),
     }
     artefacts.save_figure(key, fig, results, status=status, verdict=verdict, values=values)
     return fig, verdict
+
+
+GRID = ((0.02, 2), (0.02, 10), (0.20, 2), (0.20, 10))
+"""Section 7.6.2's configurations (mutation probability α3, tournament size α1)."""
+COLLAPSE_SHARE = 0.5
+"""0.20/2 "collapsed for good" when its generation maximum fell below this share of its
+best and never rose above it again (the thesis's fell to 78.7 of 308.3, 26 %)."""
+NEAR_MAX_SHARE = 0.9
+"""A population mean "approaches" its maximum when it is within 10 % of it."""
+
+
+def _label(key: tuple[float, int]) -> str:
+    return f"{key[0]:.2f}/{key[1]}"
+
+
+def _first_above(frame: pd.DataFrame, level: float) -> int | None:
+    hits = np.flatnonzero(frame["max"].to_numpy() >= level)
+    return int(hits[0]) if len(hits) else None
+
+
+def _claim_early_threshold(
+    frames: Mapping[tuple[float, int], pd.DataFrame], threshold: float, within: int
+) -> Claim:
+    statement = f"every configuration passed 250 within {within} generations" + (
+        f" (here {threshold:.1f}, 250 scaled to this race)" if threshold != 250 else ""
+    )
+    firsts = {k: _first_above(f, threshold) for k, f in frames.items()}
+    numbers = ", ".join(
+        f"{_label(k)} {'not reached' if g is None else f'generation {g}'}"
+        for k, g in sorted(firsts.items())
+    )
+    late = [k for k, g in firsts.items() if g is None or g > within]
+    if any(len(frames[k]) > within for k in late):
+        return Claim("passed_threshold_early", statement, False, numbers)
+    if late:
+        return Claim(
+            "passed_threshold_early",
+            statement,
+            None,
+            f"{numbers}; a run shorter than {within + 1} generations has not reached it yet",
+        )
+    missing = [k for k in GRID if k not in frames]
+    if missing:
+        return Claim("passed_threshold_early", statement, None, f"{numbers}; not every one ran")
+    return Claim("passed_threshold_early", statement, True, numbers)
+
+
+def _claim_ranks(frames: Mapping[tuple[float, int], pd.DataFrame], why_not: str | None):
+    bests = {k: float(f["max"].max()) for k, f in frames.items()}
+    ranking = sorted(bests, key=bests.get, reverse=True)
+    numbers = ", ".join(f"{_label(k)} {bests[k]:.1f}" for k in ranking)
+    if why_not is None and set(GRID) - set(frames):
+        why_not = "not every configuration ran"
+    out = []
+    for rank, (name, key, text) in enumerate(
+        (
+            ("best_020_10", (0.20, 10), "0.20/10 found the best controller (thesis 330.7)"),
+            ("second_002_2", (0.02, 2), "0.02/2 found the second best (thesis 319.7)"),
+        )
+    ):
+        if why_not is not None:
+            out.append(Claim(name, text, None, f"{numbers}; {why_not}"))
+        else:
+            out.append(Claim(name, text, ranking[rank] == key, numbers))
+    return out
+
+
+def _claim_early_near_best(frame: pd.DataFrame | None, values: Mapping[str, Any]) -> Claim:
+    near, generation, best = values["near_best"], values["near_best_generation"], values["best"]
+    share = near / best
+    statement = (
+        f"0.20/10 came within {1 - share:.1%} of its best by generation {generation} "
+        f"({near} of {best})"
+    )
+    if frame is None:
+        return Claim("early_near_best_020_10", statement, None, "0.20/10 did not run")
+    if len(frame) <= generation:
+        return Claim(
+            "early_near_best_020_10",
+            statement,
+            None,
+            f"the run has {len(frame) - 1} generations, fewer than {generation}",
+        )
+    early, best_run = float(frame["max"].iloc[: generation + 1].max()), float(frame["max"].max())
+    return Claim(
+        "early_near_best_020_10",
+        statement,
+        early >= share * best_run,
+        f"{early:.1f} by generation {generation}, {early / best_run:.1%} of its best {best_run:.1f}",
+    )
+
+
+def _claim_collapse(frame: pd.DataFrame | None, values: Mapping[str, Any]) -> Claim:
+    statement = (
+        f"0.20/2 collapsed for good (thesis: {values['best']} at generation "
+        f"{values['best_generation']}, then {values['collapsed_max']} at generation "
+        f"{values['collapse_generation']} and never higher; here: below {COLLAPSE_SHARE:.0%} "
+        "of its best to the last generation)"
+    )
+    if frame is None:
+        return Claim("collapse_020_2", statement, None, "0.20/2 did not run")
+    if len(frame) <= values["collapse_generation"]:
+        return Claim(
+            "collapse_020_2",
+            statement,
+            None,
+            f"the run has {len(frame) - 1} generations; the thesis's collapse came at "
+            f"generation {values['collapse_generation']}",
+        )
+    maxima = frame["max"].to_numpy(dtype=float)
+    top = int(np.argmax(maxima))
+    low = np.flatnonzero(maxima[top:] < COLLAPSE_SHARE * maxima[top])
+    if not len(low):
+        after = maxima[top:].min()
+        return Claim(
+            "collapse_020_2",
+            statement,
+            False,
+            f"best {maxima[top]:.1f} at generation {top}; its maximum never fell below "
+            f"{after:.1f} ({after / maxima[top]:.0%}) after it",
+        )
+    fell = top + int(low[0])
+    stays = bool(np.all(maxima[fell:] < COLLAPSE_SHARE * maxima[top]))
+    return Claim(
+        "collapse_020_2",
+        statement,
+        stays,
+        f"best {maxima[top]:.1f} at generation {top}, {maxima[fell]:.1f} at generation {fell}, "
+        f"{maxima[fell:].max():.1f} at most afterwards, final {maxima[-1]:.1f}",
+    )
+
+
+def _claim_mean_far(frame: pd.DataFrame | None, why_not: str | None) -> Claim:
+    statement = (
+        "the 0.02/10 average never approached its maximum (here: never within "
+        f"{1 - NEAR_MAX_SHARE:.0%} of it)"
+    )
+    if frame is None:
+        return Claim("mean_far_002_10", statement, None, "0.02/10 did not run")
+    maxima, means = frame["max"].to_numpy(dtype=float), frame["mean"].to_numpy(dtype=float)
+    gap = (maxima - means) / np.maximum(np.abs(maxima), 1e-12)  # the mean's shortfall, as a share
+    closest = int(np.argmin(gap))
+    numbers = (
+        f"closest at generation {closest}: mean {means[closest]:.1f}, max {maxima[closest]:.1f}"
+    )
+    if why_not is not None:
+        return Claim("mean_far_002_10", statement, None, f"{numbers}; {why_not}")
+    return Claim("mean_far_002_10", statement, bool(gap.min() > 1 - NEAR_MAX_SHARE), numbers)
+
+
+def figure_7_4_claims(
+    frames: Mapping[tuple[float, int], pd.DataFrame], threshold: float, scaled_down: str | None
+) -> list[Claim]:
+    """Section 7.6.2's and 7.7's claims about Figure 7.4, tested on the runs' logbooks
+    (``frames[(α3, α1)]`` with a generation's ``max`` and ``mean`` per row):
+
+    * every configuration passed 250 (``threshold``: 250 scaled to a shorter race)
+      within 10 generations;
+    * 0.20/10 found the best controller and 0.02/2 the second best;
+    * 0.20/10 came within 0.2 % of its best by generation 12 (330.1 of 330.7);
+    * 0.20/2 collapsed for good (its maximum below :data:`COLLAPSE_SHARE` of its best
+      from some generation on to the last);
+    * the 0.02/10 average never approached its maximum (never within 10 %).
+
+    A claim this run cannot test says why: a configuration that did not run, a run
+    shorter than the generation the claim names, or (for the ranking and "never", with
+    ``scaled_down`` set) a budget too small for them to mean anything: the thesis's
+    ranking and its "never" rest on 100 generations of 96 controllers.
+    """
+    values = item("Figure 7.4").thesis_values
+    small = (
+        None if scaled_down is None else f"{scaled_down}: too small a budget to rank or say never"
+    )
+    within = values["all"]["within_generations"]
+    return [
+        _claim_early_threshold(frames, threshold, within),
+        *_claim_ranks(frames, small),
+        _claim_early_near_best(frames.get((0.20, 10)), values["mutpb=0.20,tournament=10"]),
+        _claim_collapse(frames.get((0.20, 2)), values["mutpb=0.20,tournament=2"]),
+        _claim_mean_far(frames.get((0.02, 10)), small),
+    ]

@@ -9,6 +9,13 @@ each reads the thesis's values from :mod:`thesis_lib.results.registry`, saves th
 quick budget, or ``iteration_scale`` < 1), and None at the thesis's own scale.
 A scaled-down run can only show the pipeline, so its items are never
 "reproduced": they say "differs" and why.
+
+``wiring`` names the Q-network wiring of the run an item comes from: ``"thesis"``
+(Table 8.2, the default) saves the item under its thesis number, ``"published"`` (the
+2016 code's Dense 256 output bypassing the ReLU) under its twin, e.g. ``"Table 8.5
+(2016 wiring)"`` (:func:`thesis_lib.results.registry.wiring_key`), judged by the same
+rule against the same thesis numbers. :func:`save_run_items` saves every item of one
+run of the loop.
 """
 
 from __future__ import annotations
@@ -23,15 +30,20 @@ from thesis_lib.common.flat_params import parameter_count
 from thesis_lib.experiments.chapter8 import (
     SWEEP_LEARNING_RATES,
     beats_random,
+    figure_8_6_claims,
     overfitting_pattern,
     sweep_name,
+    table_8_5_claims,
+    with_dropout_name,
 )
+from thesis_lib.experiments.claims import all_hold, claim_values, describe_beside
 from thesis_lib.networks import QNetwork
 from thesis_lib.rcnfq.history import FitHistory
-from thesis_lib.rcnfq.online import OnlineConfig
+from thesis_lib.rcnfq.online import OnlineConfig, OnlineRun, SideFit
+from thesis_lib.rcnfq.summaries import episode_mean_q, experience_q_summary
 from thesis_lib.results import artefacts
 from thesis_lib.results.plots import rcnfq as plots
-from thesis_lib.results.registry import item
+from thesis_lib.results.registry import item, thesis_q_frame, wiring_key
 from thesis_lib.results.tables import (
     architecture,
     q_network_summary,
@@ -46,6 +58,21 @@ def _prefix(scaled_down: str | None, detail: str = "") -> str:
     if scaled_down is None:
         return ""
     return f"{scaled_down}{' (' + detail + ')' if detail else ''}: "
+
+
+def _mark_wiring(fig: Any, wiring: str) -> Any:
+    """Say on a figure of the 2016 wiring's run which network made it."""
+    if wiring == "published":
+        fig.text(
+            0.995,
+            0.005,
+            "2016 code's wiring: no ReLU after Dense 256",
+            ha="right",
+            va="bottom",
+            fontsize=8,
+            color="tab:red",
+        )
+    return fig
 
 
 def save_networks(results: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -71,6 +98,28 @@ def save_networks(results: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     return t81, t82
 
 
+def save_table_8_2_2016(results: Path) -> pd.DataFrame:
+    """Table 8.2 (2016 wiring): the 2016 code's Q-network, whose dropout after Dense 256
+    takes the Dense output directly. It has Table 8.2's parameters but no activation
+    there, so Q(s, a) = w·(W_s φ(s) + W_a e_a + b) + c = h(s) + c_a: the greedy action
+    argmax_a c_a is the same in every state."""
+    key = wiring_key("Table 8.2", "published")
+    q_net = QNetwork(wiring="published")
+    table, total = q_network_summary(q_net), parameter_count(q_net)
+    thesis = item(key).thesis_values["total_parameters"]
+    artefacts.save_table(
+        key,
+        table,
+        results,
+        status="differs",
+        verdict=f"The 2016 code's Q-network has {total} parameters (Table 8.2: {thesis}) but no "
+        "activation after Dense 256, where Table 8.2 prints one: the head is linear, so "
+        "Q(s, a) = h(s) + c_a and the greedy action is the same in every state.",
+        values={"total_parameters": total},
+    )
+    return table
+
+
 def save_table_4_2(config: OnlineConfig, results: Path) -> pd.DataFrame:
     """Table 4.2 is regenerated: the thesis's table lists symbols and meanings, no values."""
     table = table_4_2(config.fit_hyperparameters(0), config, include_kit_settings=True)
@@ -87,10 +136,13 @@ def save_table_4_2(config: OnlineConfig, results: Path) -> pd.DataFrame:
     return table
 
 
-def save_figure_8_1(history: FitHistory, results: Path, scaled_down: str | None) -> Any:
+def save_figure_8_1(
+    history: FitHistory, results: Path, scaled_down: str | None, wiring: str = "thesis"
+) -> Any:
     """Figure 8.1 (batch 1): regenerated at the thesis's scale; the thesis prints no number."""
-    thesis = item("Figure 8.1").thesis_values
-    fig = plots.figure_8_1(history)
+    key = wiring_key("Figure 8.1", wiring)
+    thesis = item(key).thesis_values
+    fig = _mark_wiring(plots.figure_8_1(history), wiring)
     h = history
     if scaled_down is not None:
         verdict = (
@@ -107,9 +159,7 @@ def save_figure_8_1(history: FitHistory, results: Path, scaled_down: str | None)
             "number for this figure, compare the shapes."
         )
     status = "differs" if scaled_down is not None else "regenerated"
-    artefacts.save_figure(
-        "Figure 8.1", fig, results, status=status, verdict=verdict, values=_fit_values(h)
-    )
+    artefacts.save_figure(key, fig, results, status=status, verdict=verdict, values=_fit_values(h))
     return fig
 
 
@@ -131,7 +181,10 @@ def _fit_values(history: FitHistory, prefix: str = "") -> dict[str, Any]:
 
 
 def save_sweep(
-    sweep: dict[tuple[float, bool], FitHistory], results: Path, scaled_down: str | None
+    sweep: dict[tuple[float, bool], FitHistory],
+    results: Path,
+    scaled_down: str | None,
+    wiring: str = "thesis",
 ) -> tuple[pd.DataFrame, Any]:
     """Table 8.3 and Figure 8.2: the learning-rate x batch-mode sweep on batch 2.
 
@@ -139,9 +192,10 @@ def save_sweep(
     its verdict gives both spreads and both best settings. Figure 8.2 is regenerated
     at the thesis's scale.
     """
+    key83, key82 = wiring_key("Table 8.3", wiring), wiring_key("Figure 8.2", wiring)
     table = table_8_3(sweep)
     kit = table[["kit full-batch", "kit mini-batch"]].to_numpy(dtype=float)
-    thesis = item("Table 8.3").thesis_values
+    thesis = item(key83).thesis_values
     thesis_cells = {
         (lr, mode == "full_batch"): loss
         for mode in ("full_batch", "mini_batch")
@@ -172,9 +226,9 @@ def save_sweep(
         for lr, full in sorted(sweep)
     }
     artefacts.save_table(
-        "Table 8.3", table, results, status="differs", verdict=verdict83, values=best_losses
+        key83, table, results, status="differs", verdict=verdict83, values=best_losses
     )
-    fig = plots.figure_8_2(sweep)
+    fig = _mark_wiring(plots.figure_8_2(sweep), wiring)
     if scaled_down is not None:
         verdict82 = (
             f"{_prefix(scaled_down)}a handful of iterations per panel, too short to show the "
@@ -188,7 +242,7 @@ def save_sweep(
         )
     status = "differs" if scaled_down is not None else "regenerated"
     artefacts.save_figure(
-        "Figure 8.2",
+        key82,
         fig,
         results,
         status=status,
@@ -208,16 +262,21 @@ def sweep_histories(side_histories: dict[str, FitHistory]) -> dict[tuple[float, 
 
 
 def save_batch_modes(
-    pairs: dict[str, tuple[FitHistory, FitHistory]], results: Path, scaled_down: str | None
+    pairs: dict[str, tuple[FitHistory, FitHistory]],
+    results: Path,
+    scaled_down: str | None,
+    wiring: str = "thesis",
 ) -> tuple[pd.DataFrame, list[Any]]:
-    """Figures 8.3 and 8.4: ``pairs[key] = (full-batch, mini-batch)`` fits on one batch.
+    """Figures 8.3 and 8.4: ``pairs[key] = (full-batch, mini-batch)`` fits on one batch
+    (``key`` is the thesis number; the item is saved under ``wiring``'s key).
 
     Reproduced when, at the thesis's scale, the mini-batch fit reaches the lower best
     validation loss, as in both of the thesis's figures.
     """
     makers = {"Figure 8.3": plots.figure_8_3, "Figure 8.4": plots.figure_8_4}
     rows, figures = [], []
-    for key, (full, mini) in pairs.items():
+    for base, (full, mini) in pairs.items():
+        key = wiring_key(base, wiring)
         thesis = item(key).thesis_values
         rows.append(
             {
@@ -248,7 +307,7 @@ def save_batch_modes(
                 f"{winner} batch reached the lower validation loss, "
                 f"{'as' if winner == 'mini' else 'unlike'} the thesis (mini lower): {numbers}."
             )
-        fig = makers[key](full, mini)
+        fig = _mark_wiring(makers[base](full, mini), wiring)
         status = "reproduced" if scaled_down is None and winner == "mini" else "differs"
         values = {
             "full_best": [full.best_validation_loss, full.best_iteration],
@@ -264,6 +323,7 @@ def save_rewards(
     random_averages: list[float] | None,
     results: Path,
     scaled_down: str | None,
+    wiring: str = "thesis",
 ) -> tuple[pd.DataFrame, Any]:
     """Table 8.4 and Figure 8.5: reward per episode.
 
@@ -273,9 +333,10 @@ def save_rewards(
     data came from a robot the kit cannot run (a replay), so no baseline exists and
     the items are "regenerated".
     """
+    key84, key85 = wiring_key("Table 8.4", wiring), wiring_key("Figure 8.5", wiring)
     table = table_8_4(rewards)
     kit = table["kit average reward"].to_numpy()[: len(rewards)]
-    thesis = ", ".join(f"{a:+.3f}" for a in item("Table 8.4").thesis_values["average_reward"])
+    thesis = ", ".join(f"{a:+.3f}" for a in item(key84).thesis_values["average_reward"])
     shown = ", ".join(f"{a:+.3f}" for a in kit)
     if random_averages is None:
         better, baseline, status = (
@@ -298,70 +359,77 @@ def save_rewards(
     values = {"average_reward": [float(a) for a in kit]}
     if random_averages is not None:
         values["random_policy_average_reward"] = [float(r) for r in random_averages]
-    artefacts.save_table("Table 8.4", table, results, status=status, verdict=verdict, values=values)
-    fig = plots.figure_8_5(kit)
-    artefacts.save_figure("Figure 8.5", fig, results, status=status, verdict=verdict, values=values)
+    artefacts.save_table(key84, table, results, status=status, verdict=verdict, values=values)
+    fig = _mark_wiring(plots.figure_8_5(kit), wiring)
+    artefacts.save_figure(key85, fig, results, status=status, verdict=verdict, values=values)
     return table, fig
 
 
 def save_q_predictions(
-    summary: pd.DataFrame, results: Path, scaled_down: str | None
+    summary: pd.DataFrame, results: Path, scaled_down: str | None, wiring: str = "thesis"
 ) -> tuple[pd.DataFrame, Any]:
-    """Table 8.5 and Figure 8.6 from :func:`thesis_lib.rcnfq.summaries.q_prediction_summary`.
+    """Table 8.5 and Figure 8.6 from :func:`thesis_lib.rcnfq.summaries.q_prediction_summary`:
+    the thesis's statistic (every step, Q of the action taken) and the greedy-only view.
 
-    Both differ: the predicted Q values live on the simulated robot's reward scale.
-    The verdicts give the last episode's favourite action and the Q ranges beside
-    the thesis's.
+    Each verdict tests Section 8.3.3's claims on the kit's run and, by the same rule, on
+    the thesis's own numbers: Table 8.5 a single favourite greedy action and forward's
+    higher mean and maximum Q (:func:`~thesis_lib.experiments.chapter8.table_8_5_claims`),
+    Figure 8.6 the mean Q falling from episode to episode and a range that stays wide
+    (:func:`~thesis_lib.experiments.chapter8.figure_8_6_claims`). An item is
+    reproduced when, at the thesis's scale, each of its claims holds on the kit's run.
+    The Q values themselves live on the simulated robot's reward scale and are not
+    compared.
     """
+    key85, key86 = wiring_key("Table 8.5", wiring), wiring_key("Figure 8.6", wiring)
+    thesis = thesis_q_frame()
+    last = summary[summary["episode"] == summary["episode"].max()].set_index("action")
+    shares = last["greedy_share"].astype(float)
+    ending = " The predicted Q values live on the simulated robot's reward scale."
+    claims85 = table_8_5_claims(summary)
     table = table_8_5(summary)
-    thesis = item("Table 8.5").thesis_values
-    last = summary[summary["episode"] == summary["episode"].max()]
-    favourite = last.loc[last["action_count"].idxmax(), "action"]
-    thesis_last = thesis["action_count"][max(thesis["action_count"])]
-    thesis_favourite = thesis["actions"][int(np.argmax(thesis_last))]
-    verdict85 = (
-        f"{_prefix(scaled_down)}in the last episode the kit's robot chose '{favourite}' most "
-        f"often ({int(last['action_count'].max())} of {int(last['action_count'].sum())} steps; "
-        f"the thesis's chose '{thesis_favourite}', {max(thesis_last)} of {sum(thesis_last)}); "
-        "the predicted Q values live on the simulated robot's reward scale."
-    )
     artefacts.save_table(
-        "Table 8.5",
+        key85,
         table,
         results,
-        status="differs",
-        verdict=verdict85,
+        status=_claims_status(claims85, scaled_down),
+        verdict=_prefix(scaled_down) + describe_beside(claims85, table_8_5_claims(thesis)) + ending,
         values={
-            "last_episode_favourite": str(favourite),
-            "last_episode_favourite_count": int(last["action_count"].max()),
+            **claim_values(claims85),
+            "last_episode_greedy_favourite": str(shares.idxmax()) if shares.notna().any() else "",
+            "last_episode_greedy_share": float(shares.max()),
+            "last_episode_action_count": [int(c) for c in last["action_count"]],
         },
     )
-    thesis_min = min(min(v) for v in thesis["min_q"].values())
-    thesis_max = max(max(v) for v in thesis["max_q"].values())
-    greedy = sorted(set(summary.dropna(subset=["mean"])["action"]))
-    verdict86 = (
-        f"{_prefix(scaled_down)}the kit's greedy steps chose {', '.join(greedy)} with predicted "
-        f"Q from {summary['min'].min():.2f} to {summary['max'].max():.2f} (thesis: all four "
-        f"actions, {thesis_min:.2f} to {thesis_max:.2f}); the ranges differ with the simulated "
-        "robot's rewards."
-    )
-    fig = plots.figure_8_6(summary)
+    claims86 = figure_8_6_claims(summary)
+    fig = _mark_wiring(plots.figure_8_6(summary), wiring)
     artefacts.save_figure(
-        "Figure 8.6",
+        key86,
         fig,
         results,
-        status="differs",
-        verdict=verdict86,
+        status=_claims_status(claims86, scaled_down),
+        verdict=_prefix(scaled_down)
+        + describe_beside(claims86, figure_8_6_claims(thesis))
+        + ending,
         values={
-            "greedy_actions": greedy,
+            **claim_values(claims86),
+            "episode_mean_q": [float(m) for m in episode_mean_q(summary)],
+            "greedy_episode_mean_q": [float(m) for m in episode_mean_q(summary, "greedy_")],
             "q_range": [float(summary["min"].min()), float(summary["max"].max())],
         },
     )
     return table, fig
 
 
+def _claims_status(claims: list[Any], scaled_down: str | None) -> str:
+    return "reproduced" if scaled_down is None and all_hold(claims) else "differs"
+
+
 def save_figure_8_7(
-    no_dropout: FitHistory, with_dropout: FitHistory, results: Path, scaled_down: str | None
+    no_dropout: FitHistory,
+    with_dropout: FitHistory,
+    results: Path,
+    scaled_down: str | None,
+    wiring: str = "thesis",
 ) -> Any:
     """Figure 8.7: reproduced when, at the thesis's scale, the fit without dropout shows
     the thesis's overfitting pattern (:func:`~thesis_lib.experiments.chapter8.overfitting_pattern`)
@@ -380,7 +448,53 @@ def save_figure_8_7(
         + (" (the same pattern)." if twin_overfits else " (no such pattern).")
     )
     status = "reproduced" if scaled_down is None and overfits and not twin_overfits else "differs"
-    fig = plots.figure_8_7(no_dropout, with_dropout)
+    fig = _mark_wiring(plots.figure_8_7(no_dropout, with_dropout), wiring)
     values = {**_fit_values(no_dropout, "no_dropout_"), **_fit_values(with_dropout, "dropout_")}
-    artefacts.save_figure("Figure 8.7", fig, results, status=status, verdict=verdict, values=values)
+    key = wiring_key("Figure 8.7", wiring)
+    artefacts.save_figure(key, fig, results, status=status, verdict=verdict, values=values)
     return fig
+
+
+def save_run_items(
+    run: OnlineRun,
+    fits: dict[str, SideFit],
+    random_averages: list[float] | None,
+    results: Path,
+    scaled_down: str | None,
+    wiring: str = "thesis",
+) -> dict[str, Any]:
+    """Every item one run of the loop makes (Figures 8.1-8.7, Tables 8.3-8.5), saved
+    under ``wiring``'s keys: what notebook 03 does section by section, in one call (it
+    makes the 2016 wiring's items this way). ``fits`` are the run's side fits
+    (:func:`thesis_lib.experiments.chapter8.side_fits`); ``random_averages`` the
+    random-policy baseline of Table 8.4 (None for a replay). Returns the tables and
+    figures by item key."""
+    made: dict[str, Any] = {}
+    made[wiring_key("Figure 8.1", wiring)] = save_figure_8_1(
+        run.histories[0], results, scaled_down, wiring
+    )
+    sweep = sweep_histories(run.side_histories)
+    made[wiring_key("Table 8.3", wiring)], made[wiring_key("Figure 8.2", wiring)] = save_sweep(
+        sweep, results, scaled_down, wiring
+    )
+    pairs = {
+        "Figure 8.3": (run.histories[1], run.side_histories["other_batch_mode_2"]),
+        "Figure 8.4": (run.side_histories["other_batch_mode_3"], run.histories[2]),
+    }
+    _, figures = save_batch_modes(pairs, results, scaled_down, wiring)
+    made.update({wiring_key(k, wiring): f for k, f in zip(pairs, figures)})
+    made[wiring_key("Table 8.4", wiring)], made[wiring_key("Figure 8.5", wiring)] = save_rewards(
+        run.rewards_per_episode(), random_averages, results, scaled_down, wiring
+    )
+    summary = experience_q_summary(run.experience)
+    made[wiring_key("Table 8.5", wiring)], made[wiring_key("Figure 8.6", wiring)] = (
+        save_q_predictions(summary, results, scaled_down, wiring)
+    )
+    made[wiring_key("Figure 8.7", wiring)] = save_figure_8_7(
+        run.side_histories["no_dropout"],
+        run.side_histories[with_dropout_name(fits)],
+        results,
+        scaled_down,
+        wiring,
+    )
+    return made

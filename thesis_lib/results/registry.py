@@ -89,15 +89,25 @@ _ITEMS = [
                 "best": 330.7,
                 "best_generation": 39,
                 "note": "330.1 already at generation 12",
+                "near_best": 330.1,
+                "near_best_generation": 12,
             },
             "mutpb=0.02,tournament=2": {"best": 319.7, "fitness_at_generation_10": 283.1},
             "mutpb=0.20,tournament=2": {
                 "best": 308.3,
                 "best_generation": 8,
                 "note": "collapsed to a max of 78.7 at generation 23",
+                "collapsed_max": 78.7,
+                "collapse_generation": 23,
             },
-            "mutpb=0.02,tournament=10": {"note": "slightly below 0.02/2"},
-            "all": {"first_generation_above_250": "<= 10"},
+            "mutpb=0.02,tournament=10": {
+                "note": "slightly below 0.02/2; its average never approached its maximum"
+            },
+            "all": {
+                "first_generation_above_250": "<= 10",
+                "threshold": 250.0,
+                "within_generations": 10,
+            },
         },
     ),
     Item(
@@ -215,6 +225,53 @@ _ITEMS = [
     ),
 ]
 
+WIRING_2016 = "2016 wiring"
+"""The label of the Chapter 8 items made with the 2016 code's Q-network wiring."""
+WIRING_ITEMS = (
+    "Table 8.2",
+    "Figure 8.1",
+    "Figure 8.2",
+    "Table 8.3",
+    "Figure 8.3",
+    "Figure 8.4",
+    "Table 8.4",
+    "Figure 8.5",
+    "Table 8.5",
+    "Figure 8.6",
+    "Figure 8.7",
+)
+"""The Chapter 8 items that change with the Q-network's wiring: each has a twin made by
+notebook 03 with ``wiring="published"`` (the 2016 code's Dense 256 output bypassing the
+ReLU), with the thesis's values of the original."""
+
+
+def wiring_key(key: str, wiring: str = "thesis") -> str:
+    """The registry key of ``key`` made with ``wiring``: ``key`` itself for Table 8.2's
+    wiring (``"thesis"``), ``"<key> (2016 wiring)"`` for the 2016 code's (``"published"``)."""
+    if wiring == "thesis":
+        return key
+    if wiring == "published":
+        return f"{key} ({WIRING_2016})"
+    raise ValueError(f"wiring must be 'thesis' or 'published', got {wiring!r}")
+
+
+def _with_wiring_twins(items: list[Item]) -> list[Item]:
+    """``items`` with the :data:`WIRING_ITEMS` twins after the last Chapter 8 item."""
+    by_key = {i.key: i for i in items}
+    twins = [
+        Item(
+            wiring_key(key, "published"),
+            f"{by_key[key].caption}; the 2016 code's wiring (no ReLU after Dense 256)",
+            NB_RCNFQ,
+            by_key[key].thesis_values,
+        )
+        for key in WIRING_ITEMS
+    ]
+    last = max(k for k, i in enumerate(items) if i.notebook == NB_RCNFQ)
+    return items[: last + 1] + twins + items[last + 1 :]
+
+
+_ITEMS = _with_wiring_twins(_ITEMS)
 REGISTRY: dict[str, Item] = {item.key: item for item in _ITEMS}
 
 
@@ -233,14 +290,25 @@ def items_for(notebook: str) -> list[Item]:
 
 
 def thesis_q_frame():
-    """Table 8.5's thesis numbers as a long ``pandas.DataFrame`` (episode, action, mean,
-    min, max, action_count); NaN where the thesis prints "-" (no greedy action)."""
+    """Table 8.5's thesis numbers as a long ``pandas.DataFrame`` in the columns of
+    :func:`thesis_lib.rcnfq.summaries.q_prediction_summary` (episode, action, mean, min,
+    max, action_count, q_steps, greedy_share); NaN where the thesis prints "-" (episode
+    1, ε = 1).
+
+    The thesis's statistics cover every step (``q_steps`` = ``action_count``; see the
+    summaries module). ``greedy_share`` is **not printed in the thesis**: it is inferred
+    from the counts and Table 8.4's ε, as the share of greedy steps that chose the
+    action if the ε N random steps split evenly over the 4 actions,
+    (count - ε N / 4) / ((1 - ε) N). It is an estimate (the random split is not exactly
+    even), so it can fall a little below 0 or above 1, and is shown as computed."""
     import numpy as np
     import pandas as pd
 
     values = item("Table 8.5").thesis_values
+    epsilon = dict(enumerate(item("Table 8.4").thesis_values["epsilon"], start=1))
     rows = []
     for episode, counts in values["action_count"].items():
+        n, eps = sum(counts), epsilon[episode]
         for a, name in enumerate(values["actions"]):
             has_q = episode in values["mean_q"]
             rows.append(
@@ -251,6 +319,10 @@ def thesis_q_frame():
                     "min": values["min_q"][episode][a] if has_q else np.nan,
                     "max": values["max_q"][episode][a] if has_q else np.nan,
                     "action_count": counts[a],
+                    "q_steps": counts[a] if has_q else 0,
+                    "greedy_share": (counts[a] - eps * n / len(counts)) / ((1 - eps) * n)
+                    if eps < 1
+                    else np.nan,
                 }
             )
     return pd.DataFrame(rows)

@@ -286,19 +286,25 @@ def table_8_4(rewards_per_episode: list) -> pd.DataFrame:
 
 
 def table_8_5(kit_summary: pd.DataFrame) -> pd.DataFrame:
-    """Table 8.5: predicted Q (mean, min, max) of the greedy actions and the count of
-    every action, per episode and action, kit beside thesis.
+    """Table 8.5: per episode and action, the predicted Q (mean, min, max) and the count,
+    kit beside thesis, then the kit's greedy-only view.
 
-    ``kit_summary`` is :func:`thesis_lib.rcnfq.summaries.q_prediction_summary` output
-    (columns episode, action, mean, min, max, action_count). NaN means no greedy
-    action was taken (the thesis prints "-").
+    ``kit_summary`` is :func:`thesis_lib.rcnfq.summaries.q_prediction_summary` output.
+    The first columns are the thesis's statistic: Q of the action taken over every step
+    (random ones too) on which the network ran; NaN where it did not (ε = 1, the
+    thesis's "-"). Then each action's share of the episode's greedy steps, the kit's
+    beside the thesis's as inferred from its counts and ε (not printed in the thesis;
+    :func:`~thesis_lib.results.registry.thesis_q_frame`), and the kit's Q statistics
+    over the greedy steps alone (the 2016 ``q_predicted``), which the thesis does not
+    give.
     """
-
-    thesis = thesis_q_frame().rename(
-        columns={c: f"thesis {c}" for c in ("mean", "min", "max", "action_count")}
+    shared = ("mean", "min", "max", "action_count", "greedy_share")
+    thesis = thesis_q_frame()[["episode", "action", *shared]].rename(
+        columns={c: f"thesis {c}" for c in shared}
     )
-    kit = kit_summary.rename(
-        columns={c: f"kit {c}" for c in ("mean", "min", "max", "action_count")}
+    greedy = ("greedy_mean", "greedy_min", "greedy_max")
+    kit = kit_summary[["episode", "action", *shared, *greedy]].rename(
+        columns={c: f"kit {c}" for c in (*shared, *greedy)}
     )
     merged = pd.merge(kit, thesis, on=["episode", "action"], how="outer")
     order = {name: k for k, name in enumerate(ACTION_NAMES)}
@@ -306,9 +312,16 @@ def table_8_5(kit_summary: pd.DataFrame) -> pd.DataFrame:
         ["episode", "action"], key=lambda c: c.map(order) if c.name == "action" else c
     )
     columns = ["episode", "action"]
-    for stat in ("mean", "min", "max", "action_count"):
+    for stat in shared:
         columns += [f"kit {stat}", f"thesis {stat}"]
-    merged = merged[columns].rename(columns={"episode": "Episode", "action": "Action"})
+    columns += [f"kit {stat}" for stat in greedy]
+    merged = merged[columns].rename(
+        columns={
+            "episode": "Episode",
+            "action": "Action",
+            "thesis greedy_share": "thesis greedy_share (inferred)",
+        }
+    )
     return merged.reset_index(drop=True)
 
 

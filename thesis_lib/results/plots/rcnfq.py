@@ -215,28 +215,40 @@ def figure_8_5(
 
 
 def _q_panel(ax: Axes, frame: pd.DataFrame, title: str) -> None:
-    actions = [a for a in ACTION_NAMES if a in set(frame["action"])]
+    """One panel of Figure 8.6; each action keeps its colour and place in every panel."""
     width = 0.18
-    for k, action in enumerate(actions):
+    for k, action in enumerate(ACTION_NAMES):
         rows = frame[frame["action"] == action].dropna(subset=["mean"])
-        x = rows["episode"].to_numpy() + (k - (len(actions) - 1) / 2) * width
+        x = rows["episode"].to_numpy() + (k - (len(ACTION_NAMES) - 1) / 2) * width
         mean = rows["mean"].to_numpy()
         err = np.vstack([mean - rows["min"].to_numpy(), rows["max"].to_numpy() - mean])
-        ax.errorbar(x, mean, yerr=err, fmt="o", capsize=3, label=action)
+        if len(rows):
+            ax.errorbar(x, mean, yerr=err, fmt="o", capsize=3, label=action, color=f"C{k}")
     ax.set_xticks(sorted(set(frame["episode"])))
     ax.set_xlabel("episode")
     ax.set_ylabel("predicted Q of the action taken")
-    ax.set_title(title)
-    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=10)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "no predicted Q recorded", ha="center", transform=ax.transAxes)
 
 
-def figure_8_6(kit_summary: pd.DataFrame) -> Figure:
-    """Figure 8.6: mean (dot) and min-max (bar) of the predicted Q per action and
-    episode; the kit (``rcnfq.q_prediction_summary``) beside the thesis (Table 8.5).
-    Episodes with no greedy action (ε = 1) have no bar, as in the thesis."""
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.2), sharey=True)
-    _q_panel(a, kit_summary, "kit (simulated robot)")
-    _q_panel(b, thesis_q_frame(), "thesis (real robot, Table 8.5)")
+def figure_8_6(kit_summary: pd.DataFrame, label: str = "kit (simulated robot)") -> Figure:
+    """Figure 8.6: mean (dot) and min-max (bar) of the predicted Q per action and episode.
+
+    Left, the kit's Q of the action taken over all steps
+    (:func:`thesis_lib.rcnfq.summaries.q_prediction_summary`'s ``mean``/``min``/``max``),
+    the statistic the thesis drew; middle, the kit's greedy steps only (``greedy_*``:
+    an action never chosen greedily has no bar); right, the thesis (Table 8.5). An
+    episode whose network did not run (ε = 1) has no bar, as in the thesis."""
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.2), sharey=True)
+    greedy = kit_summary.drop(columns=["mean", "min", "max"]).rename(
+        columns={f"greedy_{s}": s for s in ("mean", "min", "max")}
+    )
+    _q_panel(axes[0], kit_summary, f"{label}: all steps")
+    _q_panel(axes[1], greedy, f"{label}: greedy steps only")
+    _q_panel(axes[2], thesis_q_frame(), "thesis (real robot, Table 8.5): all steps")
     fig.suptitle("Figure 8.6: predicted Q-values (mean, minimum, maximum) per action taken")
     fig.tight_layout()
     return fig
