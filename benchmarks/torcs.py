@@ -9,8 +9,8 @@ For 1 and 2 instances at once; each instance is driven by its own client
 process (so the clients do not share one GIL). Targets: >= 10,000 steps/s and
 >= 150 frames/s per instance.
 
-- text mode on one instance with ``parse_message``'s group memo (now) and
-  converting every value (before), alternating, and their ratio.
+- text mode on one instance with ``parse_message`` reading the numbers by one
+  ``json.loads`` (now) and by ``float`` per value (before), alternating, and their ratio.
 
 - ScrRaceEnv in vision mode (the kit's Gymnasium client, 9 ticks per step):
   ticks/s with the ``img`` group read by numpy (now) and by per-value Python
@@ -38,8 +38,8 @@ from environment.torcs import launcher as L
 BASE_PORT = 3600
 
 
-def parse_without_memo(text: str) -> dict[str, object]:
-    """The baseline: parse_message as it was before its group memo (every value converted)."""
+def parse_per_value(text: str) -> dict[str, object]:
+    """The baseline: parse_message as it was before it read the numbers with json.loads."""
     out: dict[str, object] = {}
     text = text.strip("\x00 ")
     for group in text[1:-1].split(")("):
@@ -52,8 +52,8 @@ def parse_without_memo(text: str) -> dict[str, object]:
     return out
 
 
-def _client(port: int, seconds: float, vision: bool, out: mp.Queue, memo: bool = True) -> None:
-    parse = L.parse_message if memo or vision else parse_without_memo
+def _client(port: int, seconds: float, vision: bool, out: mp.Queue, fast: bool = True) -> None:
+    parse = L.parse_message if fast or vision else parse_per_value
     with L.ScrClient(port, timeout=30) as client:
         fields = parse(client.identify(timeout=30))
         for _ in range(50):  # warm-up
@@ -70,13 +70,13 @@ def _client(port: int, seconds: float, vision: bool, out: mp.Queue, memo: bool =
     out.put((port, rate))
 
 
-def measure(n: int, vision: bool, seconds: float, memo: bool = True) -> list[float]:
+def measure(n: int, vision: bool, seconds: float, fast: bool = True) -> list[float]:
     settings = L.TorcsSettings(vision=vision, action_timeout=5.0)
     base = BASE_PORT + (100 if vision else 0)
     with L.TorcsPool(n, base, settings) as pool:
         out: mp.Queue = mp.get_context("fork").Queue()
         procs = [
-            mp.get_context("fork").Process(target=_client, args=(p, seconds, vision, out, memo))
+            mp.get_context("fork").Process(target=_client, args=(p, seconds, vision, out, fast))
             for p in pool.ports
         ]
         for p in procs:
@@ -147,14 +147,14 @@ def main() -> int:
                 flush=True,
             )
     rounds = {True: [], False: []}
-    for _ in range(3):  # alternating, one instance: the group memo's gain
-        for memo in (True, False):
-            rounds[memo] += measure(1, False, args.seconds / 2, memo)
-    with_memo, without = (sum(rounds[m]) / 3 for m in (True, False))
-    results["text_memo"] = {"with": with_memo, "without": without}
+    for _ in range(3):  # alternating, one instance: json.loads against float per value
+        for fast in (True, False):
+            rounds[fast] += measure(1, False, args.seconds / 2, fast)
+    fast_rate, before = (sum(rounds[f]) / 3 for f in (True, False))
+    results["text_parsers"] = {"json": fast_rate, "per_value": before}
     print(
-        f"text mode, 1 instance: {with_memo:,.0f} steps/s parsing with the group memo, "
-        f"{without:,.0f} converting every value: {with_memo / without:.2f}x",
+        f"text mode, 1 instance: {fast_rate:,.0f} steps/s reading the numbers with json.loads, "
+        f"{before:,.0f} with float per value: {fast_rate / before:.2f}x",
         flush=True,
     )
     if L.installed(vision=True):

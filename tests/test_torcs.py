@@ -79,7 +79,7 @@ def test_handshake_and_every_sensor(text_server):
         assert fields["distRaced"][0] == pytest.approx(-25.0, abs=0.5)
         assert fields["distFromStart"][0] == pytest.approx(2057.56 - 25.0, abs=0.5)
         assert abs(fields["speedX"][0]) < 1.0 and fields["damage"][0] == 0
-        assert fields["opponents"] == (200.0,) * 36 and fields["racePos"] == (1.0,)
+        assert fields["opponents"] == [200.0] * 36 and fields["racePos"] == [1.0]
         track = fields["track"]
         # the main road is 15 m wide: 7.5 m to each side at +-90 degrees; the grid is in
         # g-track-1's last turn (a left turn of radius 70 m): left rays reach further
@@ -273,21 +273,35 @@ def test_fast_img_parsing_gives_what_the_per_value_parser_gave(pixels):
             assert np.array_equal(scr_client._image(fast["img"], "here"), expected)
 
 
-def test_memoised_message_parsing_gives_fresh_floats(monkeypatch):
-    """parse_message's group memo returns what parsing anew returns, for repeated and
-    changed groups alike, skips a malformed group, and stays bounded."""
-    from environment.torcs import scr_client as fast
+@pytest.mark.parametrize(
+    "text",
+    [
+        "(angle 0.31)(gear 1)(track 1 2.5 200 -3e-05)(opponents 200 200)",
+        "(angle 0.31)(bad x)(track 1 2)",  # a malformed group is skipped
+        "(angle nan)(speedX 1.5)",  # not JSON: read group by group
+        "(angle 0.5)()(z 1)",
+    ],
+)
+def test_fast_message_parsing_gives_what_the_per_value_parser_gave(text):
+    """parse_message reads the numbers with one json.loads; every field is the value
+    parse_groups' per-value floats give (NaN where it gives NaN), malformed groups
+    skipped."""
+    fields = L.parse_message(text)
+    expected = {name: v for name, v in _per_value(text).items()}
+    assert list(fields) == list(expected)
+    for name, values in expected.items():
+        assert np.array_equal(np.asarray(fields[name], float), values, equal_nan=True), name
 
-    monkeypatch.setattr(fast, "_GROUP_MEMO", {})
-    monkeypatch.setattr(fast, "_GROUP_MEMO_SIZE", 5)
-    messages = [
-        f"(angle {0.1 * k})(opponents {' '.join(['200'] * 36)})(gear 1)(bad x)(track 1 2.5 {k})"
-        for k in range(12)
-    ] * 2
-    for text in messages:
-        fields = fast.parse_message(text)
-        assert {name: list(v) for name, v in fields.items()} == parse_groups(text)[0]
-        assert "bad" not in fields and len(fast._GROUP_MEMO) <= 5
+
+def _per_value(text: str) -> dict[str, np.ndarray]:
+    out = {}
+    for group in text[1:-1].split(")("):
+        parts = group.split()
+        try:
+            out[parts[0]] = np.array([float(v) for v in parts[1:]])
+        except (ValueError, IndexError):
+            continue
+    return out
 
 
 def test_race_file_places_the_grid_and_names_the_driver():

@@ -9,7 +9,9 @@ and returns the message text; :func:`parse_message` turns it into numbers.
 
 from __future__ import annotations
 
+import json
 import socket
+import struct
 import time
 from collections.abc import Sequence
 from typing import Self
@@ -19,23 +21,28 @@ import numpy as np
 from environment.race.scr.client import IMAGE_SHAPE
 from environment.race.scr.protocol import DEFAULT_ANGLES
 
-_GROUP_MEMO: dict[str, tuple[str, tuple[float, ...]]] = {}
-"""Parsed groups by their text: a group repeated exactly (``opponents`` with no
-opponent, ``racePos``, ``gear``, ``damage``...) is parsed once. Identical text
-gives identical floats, so the result is the same as parsing it again."""
-_GROUP_MEMO_SIZE = 20_000
-"""The memo is emptied when it holds this many groups (a few MB at most)."""
+
+def _groups_slowly(groups: list[tuple[str, str, str]]) -> dict[str, object]:
+    """Each ``(name, " ", values)`` group on its own; a malformed group is skipped."""
+    out: dict[str, object] = {}
+    for name, _, values in groups:
+        if name:
+            try:
+                out[name] = [float(v) for v in values.split()]
+            except ValueError:
+                continue
+    return out
 
 
 def parse_message(text: str) -> dict[str, object]:
-    """``(name v1 v2 ...)(...)`` -> ``{name: (floats)}``; ``img`` as a (64, 64, 3) uint8 array.
+    """``(name v1 v2 ...)(...)`` -> ``{name: [numbers]}``; ``img`` as a (64, 64, 3) uint8 array.
 
-    Fast: a split per message; a group's text seen before is looked up in
-    :data:`_GROUP_MEMO` instead of converted again (Python's ``float`` costs
-    about 0.2 µs a value, and 36 of a message's 81 values are the empty
-    ``opponents``); the 12288 img values in one numpy call. Values are tuples,
-    because a parsed group is shared between messages. A malformed group is
-    skipped."""
+    Fast: one split per message and every number read by one ``json.loads`` of the
+    groups written as JSON lists (about 20 µs for the 81 values of a text-mode
+    message, against 30 µs for ``float`` on each). A number written without a decimal
+    point (``200``) comes back as an ``int``, which behaves as the float it equals. A
+    message that is not valid JSON that way (a malformed group, ``nan``) is read group
+    by group, skipping a malformed group. The 12288 img values are one numpy call."""
     out: dict[str, object] = {}
     text = text.strip("\x00 ")
     i = text.find("(img ")
@@ -47,21 +54,15 @@ def parse_message(text: str) -> dict[str, object]:
         text = text[:i] + text[j + 1 :]
     if not (text.startswith("(") and text.endswith(")")):
         return out
-    memo = _GROUP_MEMO
-    for group in text[1:-1].split(")("):
-        parsed = memo.get(group)
-        if parsed is None:
-            parts = group.split()
-            if not parts:
-                continue
-            try:
-                parsed = (parts[0], tuple(map(float, parts[1:])))
-            except ValueError:
-                continue
-            if len(memo) >= _GROUP_MEMO_SIZE:
-                memo.clear()
-            memo[group] = parsed
-        out[parsed[0]] = parsed[1]
+    groups = [group.partition(" ") for group in text[1:-1].split(")(")]
+    try:
+        lists = json.loads("[[" + "],[".join([g[2] for g in groups]).replace(" ", ",") + "]]")
+    except ValueError:
+        out.update(_groups_slowly(groups))
+        return out
+    for (name, _, _), values in zip(groups, lists):
+        if name:
+            out[name] = values
     return out
 
 
@@ -74,15 +75,30 @@ class ScrClient:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.connect(self.address)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self._wait: float | None = None
+        """The receive timeout set in the kernel (``SO_RCVTIMEO``), seconds."""
+
+    def _set_wait(self, seconds: float) -> None:
+        # A blocking socket with a kernel receive timeout: one recv() system call per
+        # message, where Python's settimeout() adds a poll() before each recv().
+        if seconds != self._wait:
+            whole = int(seconds)
+            micro = round((seconds - whole) * 1e6)
+            if whole == 0:
+                micro = max(1, micro)  # a zero timeout would mean "wait forever"
+            self.sock.setsockopt(
+                socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", whole, micro)
+            )
+            self._wait = seconds
 
     def receive(self, timeout: float | None = None) -> str:
         """The next datagram as text, or :class:`TimeoutError` naming the server."""
-        self.sock.settimeout(self.timeout if timeout is None else timeout)
+        self._set_wait(self.timeout if timeout is None else timeout)
         try:
             return self.sock.recv(1 << 17).decode("ascii").rstrip("\x00")
-        except TimeoutError:
+        except (BlockingIOError, TimeoutError):  # EAGAIN: the kernel's timeout expired
             raise TimeoutError(
-                f"no message from TORCS at {self.address} within {self.sock.gettimeout()} s"
+                f"no message from TORCS at {self.address} within {self._wait} s"
             ) from None
 
     def identify(
