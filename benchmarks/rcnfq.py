@@ -10,9 +10,9 @@ does not depend on the pixel values), with N = 4500 training tuples (90 % of one
 2. one full-batch iteration of :meth:`thesis_lib.rcnfq.fit.FittedQ.fit` (forward and
    backward on all training tuples, one RMSprop step, the validation loss), with
    the kit's GEMM trunk (:mod:`thesis_lib.conv_gemm`) and the same with the trunk
-   layer by layer (``nn.Conv2d``, the code before it), with ``torch.nn.Dropout``
-   instead of :class:`~thesis_lib.dropout.FastDropout`, with dropout off, and in
-   bf16 autocast;
+   layer by layer (``nn.Conv2d``, the code before it), that trunk with
+   ``torch.nn.Dropout`` instead of :class:`~thesis_lib.dropout.FastDropout`, with
+   dropout off, and in bf16 autocast;
 3. a mini-batch iteration (one epoch of α_samples = 128);
 4. the pattern set, trunk once per state (the kit) and once per action (2016);
 5. bf16 against fp32 on the best validation losses of a short fit;
@@ -171,7 +171,9 @@ def main() -> None:
     floor = flop / fp32
     t_fast = timed(one_iteration(hp, data), args.repeats)
     t_layers = timed(one_iteration(hp, data, gemm_trunk=False), args.repeats)
-    t_torch = timed(one_iteration(hp, data, nn.Dropout), args.repeats)
+    # nn.Dropout's masks replace FastDropout's only in the layer-by-layer trunk (the GEMM
+    # trunk draws FastDropout's masks itself), so its baseline is that trunk
+    t_torch = timed(one_iteration(hp, data, nn.Dropout, gemm_trunk=False), args.repeats)
     t_off = timed(one_iteration(replace(hp, dropout=0.0), data), args.repeats)
     t_bf16 = timed(one_iteration(replace(hp, precision="bf16"), data), args.repeats)
     t_mini = timed(one_iteration(replace(hp, full_batch=False), data), args.repeats)
@@ -201,7 +203,7 @@ def main() -> None:
     rows = [
         ("full batch, GEMM trunk (the kit)", t_fast),
         ("full batch, nn.Conv2d trunk (before)", t_layers),
-        ("full batch, torch.nn.Dropout (baseline)", t_torch),
+        ("full batch, nn.Conv2d trunk, torch.nn.Dropout", t_torch),
         ("full batch, dropout off", t_off),
         ("full batch, FastDropout, bf16 autocast", t_bf16),
         ("mini batch (128), FastDropout", t_mini),
@@ -210,7 +212,7 @@ def main() -> None:
         print(f"  {label:42s} {seconds * 1e3:7.0f} ms  {seconds / floor:5.2f} x the fp32 floor")
     print(
         f"speed-up of the GEMM trunk over nn.Conv2d: {t_layers / t_fast:.2f} x; "
-        f"of FastDropout over nn.Dropout: {t_torch / t_fast:.2f} x; "
+        f"of FastDropout over nn.Dropout (nn.Conv2d trunk): {t_torch / t_layers:.2f} x; "
         f"bf16 over fp32: {t_fast / t_bf16:.2f} x"
     )
     print(
