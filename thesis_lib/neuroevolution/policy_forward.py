@@ -18,7 +18,7 @@ own in a loop compiled by numba (:func:`_frames_features`), so:
   AMD EPYC, ``benchmarks/race.py``), with no fixed cost per call: the GEMM path it
   replaced multiplied padded chunks of 32 frames (4 ms even for one frame).
 
-How a block is computed: conv 2x2 over the flattened rows, the four taps of each input channel
+How a block is computed: conv 2x2 row by row, the four taps of each input channel
 added to a float32 row accumulator in the order (0, 0), (0, 1), (1, 0), (1, 1),
 channels in order; then max pooling (stride = size), the bias and the ReLU (adding
 the bias after the max is exact: rounding is monotone). The summation order
@@ -74,34 +74,29 @@ class FrozenCompressor:
 
 @numba.njit(cache=True)
 def _block(x, w, b, pool, conv, out):  # pragma: no cover - compiled
-    """One block on one frame: ``x (c_in, H, W)`` -> ``out (c_out, ph, pw)``; ``conv`` is scratch.
-
-    The convolution runs over the flattened rows (output ``y * W + i``), so one long
-    loop fills every row at once; the outputs at ``i >= W - 1`` straddle two rows and
-    are never read."""
-    c_in, side = x.shape[0], x.shape[2]
+    """One block on one frame: ``x (c_in, H, W)`` -> ``out (c_out, ph, pw)``; ``conv`` is scratch."""
+    c_in = x.shape[0]
     ph, pw = (x.shape[1] - 1) // pool, (x.shape[2] - 1) // pool
-    length = (ph * pool - 1) * side + pw * pool
+    width = pw * pool
     zero = np.float32(0.0)
     for o in range(w.shape[0]):
-        for i in range(length):
-            conv[i] = zero
-        for c in range(c_in):
-            w00, w01, w10, w11 = w[o, c, 0, 0], w[o, c, 0, 1], w[o, c, 1, 0], w[o, c, 1, 1]
-            plane = x[c].reshape(-1)
-            for i in range(length):
-                conv[i] += (
-                    w00 * plane[i]
-                    + w01 * plane[i + 1]
-                    + w10 * plane[i + side]
-                    + w11 * plane[i + side + 1]
-                )
+        for y in range(ph * pool):
+            row = conv[y]
+            for i in range(width):
+                row[i] = zero
+            for c in range(c_in):
+                w00, w01, w10, w11 = w[o, c, 0, 0], w[o, c, 0, 1], w[o, c, 1, 0], w[o, c, 1, 1]
+                top, bottom = x[c, y], x[c, y + 1]
+                for i in range(width):
+                    row[i] += (
+                        w00 * top[i] + w01 * top[i + 1] + w10 * bottom[i] + w11 * bottom[i + 1]
+                    )
         for py in range(ph):
             for px in range(pw):
-                best = conv[py * pool * side + px * pool]
+                best = conv[py * pool, px * pool]
                 for dy in range(pool):
                     for dx in range(pool):
-                        best = max(best, conv[(py * pool + dy) * side + px * pool + dx])
+                        best = max(best, conv[py * pool + dy, px * pool + dx])
                 out[o, py, px] = max(best + b[o], zero)
 
 
@@ -109,7 +104,7 @@ def _block(x, w, b, pool, conv, out):  # pragma: no cover - compiled
 def _frames_features(frames, w1, b1, w2, b2, w3, b3, w4, b4, pools):  # pragma: no cover
     """``(N, 1, H, W)`` float32 frames -> ``(N, 3)`` features, frame by frame."""
     n, side = frames.shape[0], frames.shape[2]
-    conv = np.empty(side * side, np.float32)
+    conv = np.empty((side - 1, side - 1), np.float32)
     sides = [side]
     for p in pools:
         sides.append((sides[-1] - 1) // p)
