@@ -4,9 +4,11 @@ Importing this package is cheap; the pieces live in submodules:
 
 * :mod:`environment.race.tracks` -- tracks as data, the two mirror tracks (Section 5.2);
 * :mod:`environment.race.render` -- the batched driver's-view camera (Figure 5.1),
-  drawing from the baked textures of :mod:`environment.race.textures`;
+  drawing from the baked textures of :mod:`environment.race.textures` with the
+  compiled loop of :mod:`environment.race.draw`;
 * :mod:`environment.race.simulator` -- ``RaceBatch`` (batched physics, race
-  signals, the measurements the Section 7.5 objective is made of);
+  signals, the measurements the Section 7.5 objective is made of), stepping
+  the compiled substeps of :mod:`environment.race.physics`;
 * :mod:`environment.race.reward` -- the envs' documented default reward;
 * :mod:`environment.race.env` / :mod:`environment.race.vector` -- ``PixelRace-v0``
   as a Gymnasium env and vector env;

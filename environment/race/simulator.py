@@ -1,8 +1,10 @@
 """Batched car physics and race signals (Sections 5.2, 7.4 and 7.5).
 
-:class:`RaceBatch` simulates N cars at once, each on its own track, with numpy
-array operations (no Python loop over cars). It is the fast API the genetic
-algorithm uses directly::
+:class:`RaceBatch` simulates N cars at once, each on its own track: a control
+step is one compiled loop over the cars for the physics
+(:mod:`environment.race.physics`) and one for the frames
+(:mod:`environment.race.draw`), with no Python loop over cars. It is the fast
+API the genetic algorithm uses directly::
 
     batch = RaceBatch(["track_a", "track_b"] * 96)
     obs = batch.reset(seed=0)                      # (N, 64, 64) uint8
@@ -48,14 +50,31 @@ Signals per car (:meth:`RaceBatch.signals`):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from environment.race.physics import CarConstants, physics_steps
 from environment.race.render import CameraConfig, Renderer
 from environment.race.tracks import Track, get_track
 
 KMH = 3.6  # km/h per m/s
+
+STATE = (
+    "x",
+    "y",
+    "heading",
+    "speed",
+    "distance",
+    "damage",
+    "max_speed",
+    "arc_length",
+    "lateral_offset",
+    "segment",
+)
+"""Columns of a :class:`RaceBatch`'s per-car state (the layout
+:func:`environment.race.physics.physics_steps` steps)."""
 
 
 @dataclass(frozen=True)
@@ -163,22 +182,32 @@ class RaceBatch:
         self.track_index = np.array([names.index(t.name) for t in track_objs], dtype=np.int64)
         self.num_cars = len(track_objs)
         self.renderer = Renderer(unique, self.config.camera)
-        self._lengths = np.array([t.length for t in unique])[self.track_index]
-        self._half_width = np.array([t.width / 2 for t in unique])[self.track_index]
-        self._wall = np.array([t.wall_offset for t in unique])[self.track_index]
         self._groups = [np.nonzero(self.track_index == k)[0] for k in range(len(unique))]
         # All centrelines concatenated, so one projection serves every car whatever its track.
         sizes = np.array([len(t.points) for t in unique])
         bases = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        self._all_points = np.concatenate([t.points for t in unique])
-        self._all_tangents = np.concatenate([t.tangents for t in unique])
-        self._n_points = sizes[self.track_index][:, None]
-        self._point_base = bases[self.track_index][:, None]
-        self._spacing = np.array([t.spacing for t in unique])[self.track_index]
-        self.pose = np.zeros((self.num_cars, 3))
+        self._centrelines = (
+            np.ascontiguousarray(np.concatenate([t.points for t in unique])),
+            np.ascontiguousarray(np.concatenate([t.tangents for t in unique])),
+        )
+        per_track = [
+            (base, size, t.spacing, t.length, t.width / 2, t.wall_offset)
+            for base, size, t in zip(bases, sizes, unique)
+        ]
+        self._lanes = np.array(per_track, dtype=np.float64)[self.track_index]
+        self._constants = car_constants(self.config)
         self.reset()
 
     # ------------------------------------------------------------------ state
+
+    pose = property(lambda self: self._state[:, 0:3], doc="(N, 3) x, y (m) and heading (rad).")
+    speed = property(lambda self: self._state[:, 3], doc="(N,) m/s along the heading.")
+    distance = property(lambda self: self._state[:, 4], doc="(N,) m along the centreline.")
+    damage = property(lambda self: self._state[:, 5], doc="(N,) collision damage (points).")
+    max_speed = property(lambda self: self._state[:, 6], doc="(N,) highest speed, m/s.")
+    _s = property(lambda self: self._state[:, 7])  # arc length (m)
+    _d = property(lambda self: self._state[:, 8])  # lateral offset (m, left positive)
+    _seg = property(lambda self: self._state[:, 9].astype(np.int64))  # nearest segment
 
     def reset(
         self, seed: int | None = None, backwards=False, poses: np.ndarray | None = None
@@ -195,65 +224,25 @@ class RaceBatch:
         self.seed = seed
         back = np.broadcast_to(np.asarray(backwards, dtype=bool), (self.num_cars,))
         if poses is None:
+            pose = np.zeros((self.num_cars, 3))
             for k, t in enumerate(self.tracks):
-                x, y, h = t.start_pose
-                self.pose[self._groups[k]] = (x, y, h)
+                pose[self._groups[k]] = t.start_pose
         else:
-            self.pose = np.array(poses, dtype=np.float64).reshape(self.num_cars, 3)
-        self.pose[back, 2] += np.pi
-        self.pose[:, 2] = np.angle(np.exp(1j * self.pose[:, 2]))
-        self.speed = np.zeros(self.num_cars)  # m/s along the heading (negative = rolling back)
-        self.distance = np.zeros(self.num_cars)
-        self.damage = np.zeros(self.num_cars)
-        self.max_speed = np.zeros(self.num_cars)
+            pose = np.array(poses, dtype=np.float64).reshape(self.num_cars, 3)
+        pose[back, 2] += np.pi
+        pose[:, 2] = np.angle(np.exp(1j * pose[:, 2]))
+        # One row per car, the columns of STATE; the physics kernel steps it in place.
+        self._state = np.zeros((self.num_cars, len(STATE)))
+        self._state[:, 0:3] = pose
+        for k, t in enumerate(self.tracks):
+            g = self._groups[k]
+            s, d, seg, _ = t.project(pose[g, :2])
+            self._state[g, 7], self._state[g, 8], self._state[g, 9] = s, d, seg
         self.control_change = np.zeros(self.num_cars)
         self.last_action = None
         self.control_steps = 0
         self.collisions = np.zeros(self.num_cars, dtype=np.int64)
-        self._s, self._d, self._seg = self._project(self.pose[:, :2], None)
         return self.observe()
-
-    def _project(self, xy: np.ndarray, hint, window: int = 3, cars=None):
-        """Arc length, lateral offset and segment of every car; sets ``self._normal``.
-
-        With ``hint`` (the segments of the previous physics step) only the
-        segments within ``window`` of it are searched: a car moves at most
-        about 1 m (two segments) per physics step even without speed limit.
-        """
-        if hint is None:
-            s = np.empty(self.num_cars)
-            d = np.empty(self.num_cars)
-            seg = np.empty(self.num_cars, dtype=np.int64)
-            self._normal = np.empty((self.num_cars, 2))
-            for k, t in enumerate(self.tracks):
-                g = self._groups[k]
-                s[g], d[g], seg[g], self._normal[g] = t.project(xy[g])
-            return s, d, seg
-        s, d, seg, self._normal = self._project_near(xy, hint, window, slice(None))
-        return s, d, seg
-
-    def _project_near(self, xy: np.ndarray, hint: np.ndarray, window: int, cars):
-        """:meth:`_project` with a hint, for the cars ``cars`` (an index) only; returns the normal.
-
-        Each car's projection reads only its own row, so a subset gives the
-        same values as projecting every car and keeping that subset.
-        """
-        offsets = np.arange(-window, window + 1)[None, :]
-        local = (hint[:, None] + offsets) % self._n_points[cars]
-        cand = local + self._point_base[cars]
-        a = self._all_points[cand]
-        t = self._all_tangents[cand]
-        rel = xy[:, None, :] - a
-        along = np.clip((rel * t).sum(-1), 0.0, self._spacing[cars][:, None])
-        err = rel - along[..., None] * t
-        best = (err * err).sum(-1).argmin(axis=1)
-        rows = np.arange(len(xy))
-        tb = t[rows, best]
-        normal = np.stack([-tb[:, 1], tb[:, 0]], axis=1)
-        d = (rel[rows, best] * normal).sum(-1)
-        seg = local[rows, best]
-        s = np.mod(seg * self._spacing[cars] + along[rows, best], self._lengths[cars])
-        return s, d, seg, normal
 
     # ------------------------------------------------------------------ stepping
 
@@ -264,6 +253,7 @@ class RaceBatch:
         outputs, Section 7.4); NaN is refused. Returns ``(observations,
         signals)``; with ``observe=False`` no frame is drawn and the
         observations are ``None`` (for drivers that use the true state).
+        The physics steps are :func:`environment.race.physics.physics_steps`.
         """
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (self.num_cars, 2):
@@ -277,62 +267,17 @@ class RaceBatch:
         if self.last_action is not None:
             self.control_change += np.abs(a - self.last_action).mean(axis=1)
         self.last_action = a
-        for _ in range(self.config.physics_steps_per_control):
-            self._physics_step(a[:, 0], a[:, 1])
+        # The front wheels' angle is held for the control step, so its tangent is too.
+        tan_delta = np.tan(a[:, 0] * np.radians(self.config.car.max_steer_deg))
+        controls = np.ascontiguousarray(np.stack([a[:, 1], tan_delta], axis=1))
+        # A copy: arrays handed out before (``pose``, ``speed``) keep the previous state.
+        state = self._state.copy()
+        physics_steps(
+            state, self.collisions, self._lanes, self._centrelines, controls, self._constants
+        )
+        self._state = state
         self.control_steps += 1
         return (self.observe() if observe else None), self.signals()
-
-    def _physics_step(self, steer: np.ndarray, accel: np.ndarray) -> None:
-        cfg, car = self.config, self.config.car
-        dt = cfg.physics_dt
-        v = self.speed
-        on_grass = np.abs(self._d) > self._half_width
-        crr = np.where(on_grass, car.grass_resistance, car.rolling_resistance)
-        v = v + accel * (car.engine_force / car.mass) * dt
-        runoff = np.where(on_grass, car.runoff_drag, 0.0)
-        resist = (crr * 9.81 + car.drag * v * v / car.mass + runoff * np.abs(v)) * dt
-        v = np.sign(v) * np.maximum(np.abs(v) - resist, 0.0)
-        if cfg.speed_limit_kmh is not None:
-            limit = cfg.speed_limit_kmh / KMH
-            v = np.clip(v, -limit, limit)
-        delta = steer * np.radians(car.max_steer_deg)
-        yaw_rate = v * np.tan(delta) / car.wheelbase
-        max_yaw = car.max_lateral_accel / np.maximum(np.abs(v), 1e-3)
-        yaw_rate = np.clip(yaw_rate, -max_yaw, max_yaw)
-        heading = self.pose[:, 2]
-        mid = heading + 0.5 * yaw_rate * dt
-        x = self.pose[:, 0] + v * np.cos(mid) * dt
-        y = self.pose[:, 1] + v * np.sin(mid) * dt
-        heading = np.angle(np.exp(1j * (heading + yaw_rate * dt)))
-        s, d, seg = self._project(np.stack([x, y], axis=1), self._seg)
-        # Walls: put the car back against the wall and bounce the normal component.
-        limit_d = self._wall - car.radius
-        hit = np.abs(d) > limit_d
-        if hit.any():
-            out = np.sign(d[hit])[:, None] * self._normal[hit]  # unit normal pointing into the wall
-            push = (np.abs(d[hit]) - limit_d[hit])[:, None] * out
-            x[hit] -= push[:, 0]
-            y[hit] -= push[:, 1]
-            h = np.stack([np.cos(heading[hit]), np.sin(heading[hit])], axis=1)
-            v_normal = v[hit] * (h * out).sum(1)  # speed into the wall (>0)
-            into = np.maximum(v_normal, 0.0)
-            self.damage[hit] += car.damage_per_joule * 0.5 * car.mass * into**2
-            self.collisions[hit] += into > 0
-            cos2 = (h * out).sum(1) ** 2
-            v[hit] = np.where(v_normal > 0, v[hit] * (1 - (1 + car.restitution) * cos2), v[hit])
-            # Only the cars put back against the wall moved: project those again.
-            xy_hit = np.stack([x[hit], y[hit]], axis=1)
-            s[hit], d[hit], seg[hit], self._normal[hit] = self._project_near(
-                xy_hit, seg[hit], 3, hit
-            )
-        ds = s - self._s
-        half = self._lengths / 2
-        ds = np.where(ds > half, ds - self._lengths, np.where(ds < -half, ds + self._lengths, ds))
-        self.distance += ds
-        self._s, self._d, self._seg = s, d, seg
-        self.pose = np.stack([x, y, heading], axis=1)
-        self.speed = v
-        self.max_speed = np.maximum(self.max_speed, np.abs(v))
 
     # ------------------------------------------------------------------ outputs
 
@@ -356,8 +301,30 @@ class RaceBatch:
             "speed": np.abs(self.speed) * KMH,
             "control_change": self.control_change / max(self.control_steps, 1),
             "control_change_sum": self.control_change.copy(),
-            "off_track": np.abs(self._d) > self._half_width,
+            "off_track": np.abs(self._d) > self._lanes[:, 4],
             "lateral_offset": self._d.copy(),
             "arc_length": self._s.copy(),
             "collisions": self.collisions.copy(),
         }
+
+
+def car_constants(config: RaceConfig) -> CarConstants:
+    """The constants of :func:`environment.race.physics.physics_steps` for ``config``."""
+    car = config.car
+    limit = math.inf if config.speed_limit_kmh is None else config.speed_limit_kmh / KMH
+    return CarConstants(
+        dt=float(config.physics_dt),
+        steps=int(config.physics_steps_per_control),
+        thrust=float(car.engine_force / car.mass),
+        road_resistance=float(car.rolling_resistance),
+        grass_resistance=float(car.grass_resistance),
+        runoff_drag=float(car.runoff_drag),
+        drag=float(car.drag),
+        mass=float(car.mass),
+        wheelbase=float(car.wheelbase),
+        max_lateral_accel=float(car.max_lateral_accel),
+        radius=float(car.radius),
+        bounce=float(1 + car.restitution),
+        damage_gain=float(car.damage_per_joule * 0.5 * car.mass),
+        speed_limit=float(limit),
+    )
