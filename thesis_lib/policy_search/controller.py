@@ -140,7 +140,13 @@ def control_mapping(outputs: torch.Tensor | np.ndarray) -> np.ndarray:
 def prepare_cnn(cnn: CNNCompressor | FrozenCompressor) -> FrozenCompressor:
     """The frozen compressor's weights, laid out once for :func:`cnn_features` (the
     caller's module is left as is; weights already laid out are returned as they are)."""
-    return cnn if isinstance(cnn, FrozenCompressor) else FrozenCompressor.of(cnn)
+    frozen = cnn if isinstance(cnn, FrozenCompressor) else FrozenCompressor.of(cnn)
+    # The compiled forward's first call in a process compiles it or loads it from the cache
+    # (up to seconds); done here, before any race, so a served race (SCR, TORCS) never waits
+    # on it: a TORCS robot that waits longer than its action timeout repeats the last
+    # action, and the race would depend on the machine's load.
+    network_features(frozen, torch.zeros(1, 1, 64, 64))
+    return frozen
 
 
 def cnn_features(
