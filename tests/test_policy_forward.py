@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from thesis_lib.networks import CNNCompressor, images_to_tensor
+from thesis_lib.neuroevolution import policy_forward
 from thesis_lib.neuroevolution.compressor_forward import BLOCKS
 from thesis_lib.neuroevolution.policy_forward import FrozenCompressor, network_features
 
@@ -87,3 +88,12 @@ def test_network_features_refuse_another_module_and_bad_images(network, frames):
         network_features(network, frames[:2, 0])
     with pytest.raises(ValueError, match="one feature map pixel"):
         network_features(network, torch.zeros(2, 1, 40, 40))
+
+
+def test_warm_up_compiles_once_and_leaves_torch_s_generator_alone(monkeypatch):
+    monkeypatch.setattr(policy_forward, "_WARM", False)
+    torch.manual_seed(0)
+    expected = torch.rand(())
+    torch.manual_seed(0)
+    policy_forward.warm_up()
+    assert torch.rand(()) == expected and policy_forward._WARM

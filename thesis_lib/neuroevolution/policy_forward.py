@@ -141,4 +141,26 @@ def network_features(cnn: CNNCompressor | FrozenCompressor, images: torch.Tensor
     return torch.from_numpy(_frames_features(x, *frozen.weights, _POOLS))
 
 
-__all__ = ["FrozenCompressor", "network_features"]
+_WARM = False
+
+
+def warm_up() -> None:
+    """Compile the forward, or load it from the cache, once per process (up to seconds).
+
+    Call it before a served race: a TORCS robot that waits longer than its action
+    timeout for the client repeats the last action, and the race would then depend
+    on the machine's load."""
+    global _WARM
+    if not _WARM:
+        zeros = FrozenCompressor(  # no module: building one would draw from torch's generator
+            tuple(
+                np.zeros(shape, np.float32)
+                for blk in BLOCKS
+                for shape in ((blk.c_out, blk.c_in, blk.kernel, blk.kernel), (blk.c_out,))
+            )
+        )
+        network_features(zeros, torch.zeros(1, 1, 64, 64))
+        _WARM = True
+
+
+__all__ = ["FrozenCompressor", "network_features", "warm_up"]

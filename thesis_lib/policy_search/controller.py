@@ -60,7 +60,11 @@ from thesis_lib.networks import CNNCompressor, ElmanController, images_to_tensor
 from thesis_lib.neuroevolution.compressor import normalise_features
 from thesis_lib.neuroevolution.ga import NeuroevolutionResult, neuroevolution
 from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
-from thesis_lib.neuroevolution.policy_forward import FrozenCompressor, network_features
+from thesis_lib.neuroevolution.policy_forward import (
+    FrozenCompressor,
+    network_features,
+    warm_up,
+)
 from thesis_lib.policy_search.race_objective import race_fitness
 
 N_PARAMETERS = ElmanController.parameters_per_controller()
@@ -140,13 +144,8 @@ def control_mapping(outputs: torch.Tensor | np.ndarray) -> np.ndarray:
 def prepare_cnn(cnn: CNNCompressor | FrozenCompressor) -> FrozenCompressor:
     """The frozen compressor's weights, laid out once for :func:`cnn_features` (the
     caller's module is left as is; weights already laid out are returned as they are)."""
-    frozen = cnn if isinstance(cnn, FrozenCompressor) else FrozenCompressor.of(cnn)
-    # The compiled forward's first call in a process compiles it or loads it from the cache
-    # (up to seconds); done here, before any race, so a served race (SCR, TORCS) never waits
-    # on it: a TORCS robot that waits longer than its action timeout repeats the last
-    # action, and the race would depend on the machine's load.
-    network_features(frozen, torch.zeros(1, 1, 64, 64))
-    return frozen
+    warm_up()  # before any race: a served race (SCR, TORCS) must never wait on the compiler
+    return cnn if isinstance(cnn, FrozenCompressor) else FrozenCompressor.of(cnn)
 
 
 def cnn_features(

@@ -73,8 +73,9 @@ with a ``checkpoint_dir`` writes an atomic checkpoint at every target update
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -181,7 +182,6 @@ class FitBatch:
     next_index: torch.Tensor
     n_train: int
     fingerprint: str
-    _built: dict[str, torch.Tensor] = field(default_factory=dict, repr=False)
 
     @classmethod
     def prepare(
@@ -207,25 +207,21 @@ class FitBatch:
             fingerprint=data_fingerprint(transitions),
         )
 
-    @property
+    @functools.cached_property
     def states(self) -> torch.Tensor:
         """The states as float frames ``(N, 1, 64, 64)`` (:func:`preprocess_frames`)."""
-        if "states" not in self._built:
-            self._built["states"] = preprocess_frames(self.frames[self.state_index])
-        return self._built["states"]
+        return preprocess_frames(self.frames[self.state_index])
 
-    @property
+    @functools.cached_property
     def patches(self) -> torch.Tensor:
         """conv 1's input patches of the states, ``(N, 225, 64)`` (built in chunks)."""
-        if "patches" not in self._built:
-            index = self.state_index
-            self._built["patches"] = torch.cat(
-                [
-                    conv1_patches(preprocess_frames(self.frames[index[i : i + 1024]]))
-                    for i in range(0, len(index), 1024)
-                ]
-            )
-        return self._built["patches"]
+        index = self.state_index
+        return torch.cat(
+            [
+                conv1_patches(preprocess_frames(self.frames[index[i : i + 1024]]))
+                for i in range(0, len(index), 1024)
+            ]
+        )
 
     @property
     def n_validation(self) -> int:
