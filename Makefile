@@ -8,7 +8,7 @@ SCHEDULER ?=
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 
-.PHONY: reproduce test lab venv clean-results
+.PHONY: reproduce test lab venv clean-results browser
 
 venv: $(STAMP)
 
@@ -58,3 +58,15 @@ clean-results:
 .PHONY: torcs
 torcs:
 	PYTHON=$(PYTHON) bash environment/torcs/install.sh
+
+# Headless Chromium (Debian's `chromium`), with which tests/test_pages.py and the quick-run
+# test of tests/test_notebooks.py render the executed pages and REPORT.html offline and check
+# that every equation shows as MathML. The apt step needs root; a non-root user runs
+# `sudo apt-get update && sudo apt-get install -y chromium` once. Idempotent.
+browser:
+	@if [ -x /usr/bin/chromium ]; then \
+		echo "== chromium is installed: /usr/bin/chromium"; \
+	else \
+		echo "== installing Debian's chromium (apt, needs root)"; \
+		apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; \
+	fi

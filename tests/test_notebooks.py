@@ -2,10 +2,13 @@
 runner as ``make reproduce``; and the runner reports a failing cell."""
 
 import json
+import os
 
 import nbformat
 import pytest
 
+from thesis_lib.kit import browser
+from thesis_lib.kit.executed import stray_results
 from thesis_lib.kit.notebooks import (
     NotebookFailed,
     discover,
@@ -13,10 +16,13 @@ from thesis_lib.kit.notebooks import (
     run_notebook,
     run_notebooks,
 )
+from thesis_lib.kit.pages import markdown_math, notebook_page
 
 
 @pytest.mark.long_running(seconds=320)
-def test_every_notebook_runs_at_the_quick_budget_and_its_report_lists_every_item(tmp_path):
+def test_every_notebook_runs_at_the_quick_budget_and_its_report_lists_every_item(
+    tmp_path, subtests
+):
     """One test, not two sharing a fixture: under xdist a session fixture runs once per
     worker, so two tests reading it could execute the notebooks twice. A notebook whose
     requirement this machine lacks (notebook 04 without TORCS) is skipped and its items
@@ -39,6 +45,11 @@ def test_every_notebook_runs_at_the_quick_budget_and_its_report_lists_every_item
     assert meta["cpu"]["torch_dispatch"] and meta["cpu_model"]
     assert set(meta["skipped"]) == {p.name for p in discover()} - set(runnable)
     _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir, runnable)
+    for run in runs:
+        strays = stray_results(nbformat.read(results_dir / run.notebook, as_version=4))
+        assert not strays, f"{run.notebook}: cells end in a bare value (cell, Out): {strays}"
+    with subtests.test("the pages in headless Chromium"):
+        _pages_show_their_equations_in_headless_chromium(results_dir, runs, tmp_path / "pages")
 
 
 def _text(value):
@@ -111,6 +122,46 @@ def _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir, r
                 assert image.format == "PNG"
                 pixels = np.asarray(image.convert("L"), dtype=float)
             assert pixels.var() > 25.0, f"{entry.key}: the figure is (nearly) blank"
+
+
+def _pages_show_their_equations_in_headless_chromium(results_dir, runs, pages):
+    """Issue 28: each executed notebook's page (``notebook_page``) and REPORT.html, rendered
+    in headless Chromium, show no raw LaTeX, and each page whose markdown has equations has
+    ``<math>`` elements. Without Chromium this part is skipped (``make browser``), in CI failed."""
+    if browser.chromium() is None:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI renders the pages in headless Chromium: {browser.INSTALL}")
+        pytest.skip(f"Chromium is not installed: {browser.INSTALL}")
+    pages.mkdir()
+    expects_math = {results_dir / "REPORT.html": False}
+    for run in runs:
+        page = pages / run.notebook.replace(".ipynb", ".html")
+        assert notebook_page(results_dir / run.notebook, page) == [], page.name
+        cells = nbformat.read(results_dir / run.notebook, as_version=4).cells
+        expects_math[page] = any(
+            markdown_math(c.source) for c in cells if c.cell_type == "markdown"
+        )
+    for page, math in expects_math.items():
+        rendered = browser.read_rendered(browser.rendered_dom(page))
+        assert browser.page_problems(rendered, math) == [], page.name
+
+
+def test_the_executed_copy_keeps_one_line_per_progress_bar(tmp_path):
+    """Issue 28: tqdm's redraws, each its own stream output while the notebook runs, are
+    settled to one line per bar, its final state, in the saved copy."""
+    loop = (
+        "import time\nfrom tqdm import tqdm\nfor run in range(3):\n"
+        "    for _ in tqdm(range(8), desc=f'run {run}', leave=False, mininterval=0):\n"
+        "        time.sleep(0.06)"
+    )
+    nb = _notebook(tmp_path / "09_bars.ipynb", loop, "print('after')")
+    run_notebook(nb, "quick", 0, tmp_path / "out", timeout_s=120)
+    executed = nbformat.read(tmp_path / "out" / "09_bars.ipynb", as_version=4)
+    (cell,) = [c for c in executed.cells if "tqdm(" in c.source]
+    assert [o.get("name") for o in cell.outputs] == ["stderr"]
+    lines = cell.outputs[0].text.split("\n")
+    assert [line.split(":")[0] for line in lines] == ["run 0", "run 1", "run 2"]
+    assert all("8/8" in line for line in lines), lines
 
 
 SOLUTIONS = sorted((discover()[0].parent / "solutions").glob("*.ipynb"))

@@ -158,7 +158,7 @@ def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(
 
 
 def test_progress_bars_settle_to_what_a_terminal_shows():
-    from thesis_lib.kit.reference import settled_progress
+    from thesis_lib.kit.executed import settled_progress
 
     assert settled_progress("gen 1\rgen 2\rgen 3\ndone\n") == "gen 3\ndone\n"
     assert settled_progress("plain\ntext") == "plain\ntext"

@@ -5,8 +5,10 @@ notebook runs in its own papermill process (explicit ``python3`` kernel, cwd
 ``notebooks/``, absolute output path) under a per-notebook wall-clock timeout,
 with the parameters ``budget``, ``seed`` and ``results_dir`` (and ``scheduler``, the
 Dask cluster, for the notebooks that have it when one is given). The executed copy
-goes to ``<results_root>/<budget>/``. A failing notebook stops the run with the
-failing cell's error; its partial output notebook is kept for inspection.
+goes to ``<results_root>/<budget>/``, each progress bar in it settled to one line, its final
+state (:mod:`thesis_lib.kit.executed`; the terminal shows the bars live with
+``log_output``). A failing notebook stops the run with the failing cell's error; its
+partial output notebook is kept for inspection.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from pathlib import Path
 from environment.torcs.installation import installed
 from thesis_lib.common.cpu import cpu_description, cpu_model
 from thesis_lib.experiments.budgets import BUDGET_NAMES
+from thesis_lib.kit.executed import settle_notebook_file
 from thesis_lib.kit.report import write_report
 from thesis_lib.paths import KIT_ROOT, NOTEBOOKS_DIR, RESULTS_ROOT
 from thesis_lib.results.registry import items_for
@@ -181,6 +184,7 @@ def run_notebook(
     )
     try:
         log, _ = proc.communicate(timeout=timeout_s)
+        seconds = time.perf_counter() - started
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.communicate()
@@ -188,11 +192,23 @@ def run_notebook(
     except BaseException:
         os.killpg(proc.pid, signal.SIGKILL)
         raise
-    seconds = time.perf_counter() - started
+    finally:
+        _settle_progress_bars(output)
     if proc.returncode != 0:
         detail = _failing_cell(output) if output.exists() else (log or "")[-4000:]
         raise NotebookFailed(notebook, output, detail)
     return NotebookRun(notebook.name, str(output), seconds)
+
+
+def _settle_progress_bars(output: Path) -> None:
+    """Each progress bar of the executed copy as one line, its final state
+    (:func:`thesis_lib.kit.executed.settle_notebook_file`); the terminal saw them live."""
+    if not output.exists():
+        return
+    try:
+        settle_notebook_file(output)
+    except (OSError, ValueError) as exc:  # e.g. a copy cut short by a kill: kept as it is
+        print(f"{output.name}: progress bars left as written ({exc})", file=sys.stderr)
 
 
 def run_notebooks(

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from thesis_lib.kit.compare import read_metadata
+from thesis_lib.kit.pages import notebook_page
 from thesis_lib.kit.report import write_report
 from thesis_lib.paths import REFERENCE_DIR
 
@@ -69,49 +70,6 @@ def _episode_summaries(folder: Path) -> list[dict[str, Any]]:
         parts = e.pop("reward_parts", {}) or {}
         rows.append({**e, **{f"reward {k}": v for k, v in parts.items()}})
     return rows
-
-
-def settled_progress(text: str) -> str:
-    """Stream text as a terminal shows it: of each line's carriage-return rewrites
-    (tqdm's progress updates) only the last remains. A notebook renders the stream the
-    same way, so an executed notebook's look is unchanged and its file much smaller."""
-
-    def shown(line: str) -> str:
-        return next((part for part in reversed(line.split("\r")) if part), "")
-
-    return "\n".join(shown(line) for line in text.split("\n"))
-
-
-_PAGE_STYLE = (
-    "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#1f2328}"
-    "pre{background:#f6f8fa;padding:6px;overflow-x:auto}img{max-width:100%}"
-    "table{border-collapse:collapse}td,th{border:1px solid #d0d7de;padding:2px 6px}"
-)
-
-
-def notebook_page(source: Path, target: Path) -> None:
-    """An executed notebook as one self-contained HTML page (code, text and every output,
-    images embedded), its progress bars settled (:func:`settled_progress`).
-
-    The reference keeps executed notebooks as pages, not ``.ipynb`` files: the kit's
-    notebooks are committed without outputs, and a page opens in any browser.
-    """
-    import nbformat
-    from nbconvert import HTMLExporter
-
-    notebook = nbformat.read(source, as_version=4)
-    for cell in notebook.cells:
-        for output in cell.get("outputs", []):
-            if output.get("output_type") == "stream":
-                output["text"] = settled_progress(output["text"])
-            gif = output.get("data", {}).pop("image/gif", None)
-            if gif is not None:  # nbconvert drops GIFs; keep the animation as an <img>
-                output["data"]["text/html"] = f"<img src='data:image/gif;base64,{gif}'>"
-    body, _ = HTMLExporter(template_name="basic").from_notebook_node(notebook)
-    target.write_text(
-        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{source.name}</title>"
-        f"<style>{_PAGE_STYLE}</style></head><body>\n{body}\n</body></html>\n"
-    )
 
 
 def make_reference(

@@ -9,6 +9,10 @@ produced, and as **missing** (in red) when the run did not produce it.
 Each item also shows three values side by side: the thesis's, those of the
 kit's committed thesis-scale reference run (``data/reference/thesis``) and this
 run's, and whether this run matches the reference (:mod:`thesis_lib.kit.compare`).
+
+``REPORT.html`` loads no script: the ``$…$`` equations of the captions and verdicts are
+written as MathML (:func:`thesis_lib.kit.mathml.text_with_math`), which browsers render
+natively, with no network.
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ import base64
 import html
 import importlib.metadata
 import json
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,6 +30,7 @@ from typing import Any
 import pandas as pd
 
 from thesis_lib.kit import compare
+from thesis_lib.kit.mathml import UnconvertedMath, text_with_math
 from thesis_lib.paths import KIT_ROOT, REFERENCE_DIR
 from thesis_lib.results.registry import REGISTRY, Item
 from thesis_lib.results.tables import to_markdown
@@ -223,6 +230,11 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
 
 def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
     esc = html.escape
+    unconverted: list[UnconvertedMath] = []
+
+    def prose(text: str) -> str:  # captions and verdicts may hold $…$ equations
+        return text_with_math(text, unconverted)
+
     produced = sum(r.produced for r in results)
     parts = [
         "<!DOCTYPE html><html><head><meta charset='utf-8'>",
@@ -234,6 +246,7 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
             "border:1px solid #d0d7de}.missing{color:#cf222e;font-weight:bold}"
             "code{font-size:0.85em}"
         ),
+        "math[display=block]{margin:0.6em 0}.unconverted-math{color:#cf222e}",
         "</style></head><body>",
         (
             f"<h1>Reproduction report</h1><p>Budget <b>{esc(str(meta.get('budget')))}</b>, seed "
@@ -249,7 +262,7 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
             f"<tr><td><a href='#{r.item.artefact}'>{esc(r.item.key)}</a></td>"
             f"<td><code>{esc(r.item.notebook)}</code></td>"
             f"<td style='color:{colour};font-weight:bold'>{esc(STATUS_LABEL[r.status])}</td>"
-            f"<td>{esc(r.verdict)}</td></tr>"
+            f"<td>{prose(r.verdict)}</td></tr>"
         )
     parts.append("</table><h2>The thesis, the reference run and this run</h2>")
     parts.append(
@@ -277,29 +290,39 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
         note = f" ({esc(run['note'])})" if run.get("note") else ""
         parts.append(f"<li><code>{esc(name)}</code>: {run['seconds']:.1f} s wall time{note}</li>")
     parts.append("</ul>")
-    for r in results:
-        parts.append(f"<h2 id='{r.item.artefact}'>{esc(r.item.key)}. {esc(r.item.caption)}</h2>")
-        parts.append(
-            f"<p style='color:{STATUS_COLOUR[r.status]}'><b>{esc(STATUS_LABEL[r.status])}"
-            f"</b> — {esc(r.verdict)}</p>"
-        )
-        if r.item.thesis_values:
-            parts.append(f"<p>Thesis values: <code>{esc(_thesis_values(r.item))}</code></p>")
-        _, ref, this, match = _columns(r)
-        parts.append(
-            f"<p>Reference run: {esc(ref)}. This run: {esc(this)}. Match: <b>{esc(match)}</b>.</p>"
-        )
-        if r.status == "not run":
-            parts.append(f"<p><b>Not run.</b> {esc(r.verdict)}</p>")
-        elif r.status == "missing":
-            parts.append(f"<p class='missing'>Missing. Run {esc(r.item.notebook)}.</p>")
-        elif r.item.kind == "table":
-            parts.append(pd.read_csv(r.files[0]).to_html(index=False, na_rep="", border=0))
-        else:
-            data = base64.b64encode(r.files[0].read_bytes()).decode()
-            parts.append(f"<img alt='{esc(r.item.key)}' src='data:image/png;base64,{data}'>")
+    parts += [_html_item(r, prose) for r in results]
     parts.append("</body></html>")
+    for problem in unconverted:
+        print(f"REPORT.html: {problem}", file=sys.stderr)
     return "\n".join(parts) + "\n"
+
+
+def _html_item(r: ItemResult, prose: Callable[[str], str]) -> str:
+    """One item's section of ``REPORT.html``: caption, status, values and the artefact."""
+    esc = html.escape
+    parts = [
+        f"<h2 id='{r.item.artefact}'>{esc(r.item.key)}. {prose(r.item.caption)}</h2>",
+        (
+            f"<p style='color:{STATUS_COLOUR[r.status]}'><b>{esc(STATUS_LABEL[r.status])}"
+            f"</b> — {prose(r.verdict)}</p>"
+        ),
+    ]
+    if r.item.thesis_values:
+        parts.append(f"<p>Thesis values: <code>{esc(_thesis_values(r.item))}</code></p>")
+    _, ref, this, match = _columns(r)
+    parts.append(
+        f"<p>Reference run: {esc(ref)}. This run: {esc(this)}. Match: <b>{esc(match)}</b>.</p>"
+    )
+    if r.status == "not run":
+        parts.append(f"<p><b>Not run.</b> {esc(r.verdict)}</p>")
+    elif r.status == "missing":
+        parts.append(f"<p class='missing'>Missing. Run {esc(r.item.notebook)}.</p>")
+    elif r.item.kind == "table":
+        parts.append(pd.read_csv(r.files[0]).to_html(index=False, na_rep="", border=0))
+    else:
+        data = base64.b64encode(r.files[0].read_bytes()).decode()
+        parts.append(f"<img alt='{esc(r.item.key)}' src='data:image/png;base64,{data}'>")
+    return "\n".join(parts)
 
 
 def _dispatch(meta: dict[str, Any]) -> str:
