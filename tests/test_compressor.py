@@ -284,3 +284,26 @@ def test_save_best_compressor_saves_the_fittest_run_and_where_it_came_from(tmp_p
     assert record["run_seed"] == runs[best_p].hyperparameters.seed
     assert list(record)[:3] == ["fitness", "mutation_probability", "budget"]
     assert record["initialisation"].startswith("uniform in [-1.5, 1.5]")
+
+
+def test_the_ceiling_arrangements_score_the_restarts_and_are_drawn():
+    import matplotlib.pyplot as plt
+
+    from thesis_lib.neuroevolution.compressor import (
+        arrangement_fitness,
+        ceiling_arrangements,
+        fitness_ceiling_restarts,
+    )
+    from thesis_lib.results.plots.ceiling import ceiling_figure, corner_arrangement
+
+    points = ceiling_arrangements(6, restarts=2, steps=200, seed=4)
+    assert [p.shape for p in points] == [(6, 3), (6, 3)] and all((p >= 0).all() for p in points)
+    scores = [arrangement_fitness(p) for p in points]
+    assert scores == fitness_ceiling_restarts(6, restarts=2, steps=200, seed=4)
+    # the corner arrangement: pairs across the axes sqrt(2) apart, within one 0 apart
+    assert arrangement_fitness(corner_arrangement(6)) == pytest.approx(12 / 15 * np.sqrt(2))
+    fig = ceiling_figure(points[0], {"α3 = 0.2": [0.5, 0.6]}, 1.30)
+    assert len(fig.axes) == 3 and f"= {scores[0]:.3f}" in fig.axes[1].get_title()
+    plt.close(fig)
+    with pytest.raises(ValueError, match=r"\(n_images, 3\)"):
+        ceiling_figure(np.zeros((6, 2)), {}, 1.30)

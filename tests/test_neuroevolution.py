@@ -306,3 +306,30 @@ def test_show_table_displays_the_markdown_table(monkeypatch):
     show_table(pd.DataFrame({"a": [1.5], "b": ["x"]}))
     assert [type(s).__name__ for s in shown] == ["Markdown"]
     assert shown[0].data.strip() == "| a | b |\n|---|---|\n| 1.5 | x |"
+
+
+def test_neuroevolution_runs_one_generation_once_per_generation(objective):
+    from thesis_lib.neuroevolution.ga import one_generation
+
+    calls = []
+
+    def counted(population, toolbox, hp, rng, evaluate):
+        calls.append(len(population))
+        return one_generation(population, toolbox, hp, rng, evaluate)
+
+    kit = neuroevolution(N_PARAMETERS, objective, TINY, progress=False)
+    run = neuroevolution(N_PARAMETERS, objective, TINY, progress=False, generation=counted)
+    assert calls == [TINY.population_size] * TINY.generations
+    assert list(run.logbook) == list(kit.logbook)  # the loop neuroevolution runs is this one
+
+
+def test_keep_elites_puts_copies_of_the_best_parents_in_the_worst_places():
+    from thesis_lib.neuroevolution.checkpoints import fitness_values, individuals_from
+    from thesis_lib.neuroevolution.ga import keep_elites
+
+    parents = individuals_from(np.arange(10.0).reshape(5, 2), np.array([5.0, 9.0, 1.0, 7.0, 3.0]))
+    offspring = individuals_from(-np.ones((5, 2)), np.array([4.0, 0.0, 6.0, -1.0, 2.0]))
+    kept = keep_elites(parents, offspring, 2)
+    assert fitness_values(kept).tolist() == [4.0, 9.0, 6.0, 7.0, 2.0]  # places 1 and 3
+    assert kept[1] is not parents[1] and list(kept[1]) == list(parents[1])  # a copy
+    assert fitness_values(offspring).tolist() == [4.0, 0.0, 6.0, -1.0, 2.0]  # not changed

@@ -20,6 +20,15 @@ from environment.robot.reward import (
     THESIS_REWARDS,
     RewardConfig,
 )
+from thesis_lib.course import ga_exercises, rcnfq_exercises
+from thesis_lib.course.answers import as_numbers, call_answer
+from thesis_lib.course.controller_exercises import evaluations_failures, race_loop_failures
+from thesis_lib.course.environments_exercises import (
+    bellman_backup_failures,
+    circuit_failures,
+    q_learning_update_failures,
+    restart_failures,
+)
 from thesis_lib.networks import ElmanController
 from thesis_lib.neuroevolution.compressor import discrimination_fitness
 
@@ -32,26 +41,6 @@ def _report(name: str, failures: list[str], n_cases: int) -> bool:
         return False
     print(f"{name}: correct on all {n_cases} cases.")
     return True
-
-
-def _call(fn: Callable[..., Any], *args: Any) -> tuple[Any, str | None]:
-    if not callable(fn):
-        raise TypeError(f"pass your function itself, not {type(fn).__name__}")
-    try:
-        return fn(*args), None
-    except Exception as exc:  # noqa: BLE001 -- a student's bug is reported, not raised
-        return None, f"raised {type(exc).__name__}: {exc}"
-
-
-def _as_numbers(value: Any) -> np.ndarray | None:
-    """``value`` as a float64 array, or None if it is not numbers (a student's answer may
-    be anything; a check reports that instead of raising)."""
-    if value is None:
-        return None
-    try:
-        return np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        return None
 
 
 def _shown(numbers: np.ndarray, digits: int) -> str:
@@ -78,10 +67,10 @@ def _check_numbers(
     ``describe(*case)`` names a case in the report."""
     failures = []
     for case in cases:
-        got, error = _call(fn, *(a.copy() if hasattr(a, "copy") else a for a in case))
+        got, error = call_answer(fn, *(a.copy() if hasattr(a, "copy") else a for a in case))
         expected = np.asarray(reference(*case), dtype=np.float64)
         label = describe(*case)
-        numbers = _as_numbers(got) if error is None else None
+        numbers = as_numbers(got) if error is None else None
         if numbers is not None and expected.ndim == 0 and numbers.size == 1:
             numbers = numbers.reshape(())  # one number, however it is wrapped
         if error is not None:
@@ -143,13 +132,13 @@ def check_bellman_targets(fn: Callable[[np.ndarray, np.ndarray, float], np.ndarr
     ]
     failures = []
     for rewards, q_next, gamma in cases:
-        got, error = _call(fn, rewards.copy(), q_next.copy(), gamma)
+        got, error = call_answer(fn, rewards.copy(), q_next.copy(), gamma)
         expected = _bellman_targets(rewards, q_next, gamma)
         label = f"N = {len(rewards)}, γ = {gamma}"
         if error is not None:
             failures.append(f"{label}: {error}")
             continue
-        got = _as_numbers(got)
+        got = as_numbers(got)
         if got is None or got.shape != expected.shape:
             shape = "no numbers" if got is None else got.shape
             failures.append(f"{label}: expected shape {expected.shape}, got {shape}")
@@ -157,6 +146,70 @@ def check_bellman_targets(fn: Callable[[np.ndarray, np.ndarray, float], np.ndarr
             i = int(np.argmax(np.abs(got - expected)))
             failures.append(f"{label}: y[{i}] expected {expected[i]:.6f}, got {got[i]:.6f}")
     return _report("Bellman targets", failures, len(cases))
+
+
+def check_fitted_q_loop(fn: Callable[..., Any]) -> bool:
+    """Check ``fn(q, q_target, optimizer, tuples, gamma, iterations, target_update_every)``
+    -> the training loss of each iteration of Algorithm 3's lines 15-24, full batch: at
+    k = 0, α_freq, 2 α_freq, ... Q̂ ← Q and y = r + γ max_a' Q̂(s', a'); then one RMSprop
+    step on the mean of (y - Q(s, a))², its loss taken before the step. Compared with the
+    kit's ``FittedQ.fit`` from the same start (notebook 03, Exercise 3;
+    :func:`thesis_lib.course.rcnfq_exercises.fitted_q_loop_failures`)."""
+    return _report("fit loop", *rcnfq_exercises.fitted_q_loop_failures(fn))
+
+
+def check_softmax_probabilities(fn: Callable[[np.ndarray, float], np.ndarray]) -> bool:
+    """Check ``fn(q_values, temperature)`` -> P(a) ∝ exp(Q(s, a) / T) for one state's
+    ``(4,)`` Q-values (Section 9.3; notebook 03, Exercise 4), also where Q / T is large."""
+    return _check_numbers(
+        "softmax probabilities",
+        rcnfq_exercises.numpy_answer(fn),
+        rcnfq_exercises.softmax_cases(),
+        rcnfq_exercises.softmax_probabilities,
+        lambda q, temperature: f"Q = {np.round(q, 2).tolist()}, T = {temperature}",
+        digits=4,
+    )
+
+
+def check_action_constants(fn: Callable[[Any], np.ndarray]) -> bool:
+    """Check ``fn(q_network)`` -> the 4 constants c_a of a ``wiring="published"``
+    ``QNetwork``, Q(s, a) = h(s) + c_a (notebook 03, Exercise 5); only their differences
+    matter, so a shift shared by all four is accepted."""
+    return _check_numbers(
+        "action constants c_a",
+        rcnfq_exercises.numpy_answer(fn),
+        [(net,) for net in rcnfq_exercises.published_networks()],
+        rcnfq_exercises.action_constants,
+        lambda net: f"a published-wiring network (dense 2 bias {net.dense2.bias.item():.3f})",
+        agree=lambda got, c: bool(np.allclose(got - got.mean(), c - c.mean(), atol=1e-6)),
+    )
+
+
+def check_training_tuples(fn: Callable[[Sequence[int], str, float], Sequence[int]]) -> bool:
+    """Check ``fn(steps_per_episode, replay, validation_fraction)`` -> the training tuples
+    of the fit after each episode, ``replay`` "episode" or "accumulate" (Section 8.3.1;
+    notebook 03, Exercise 6)."""
+    return _check_numbers(
+        "training tuples per fit",
+        rcnfq_exercises.numpy_answer(fn),
+        rcnfq_exercises.TUPLE_CASES,
+        rcnfq_exercises.training_tuples,
+        lambda steps, replay, fraction: f"{steps} steps, {replay!r}, validation {fraction}",
+        digits=0,
+    )
+
+
+def check_left_out_share(fn: Callable[[int], float]) -> bool:
+    """Check ``fn(n)`` -> the expected share of n training tuples that one bootstrap
+    iteration (n draws with replacement) leaves out (notebook 03, Exercise 7)."""
+    return _check_numbers(
+        "share left out",
+        rcnfq_exercises.numpy_answer(fn),
+        [(n,) for n in (1, 2, 3, 10, 225, 4500)],
+        rcnfq_exercises.left_out_share,
+        lambda n: f"n = {n}",
+        digits=4,
+    )
 
 
 # --------------------------------------------------------------------------- notebook 00
@@ -239,6 +292,37 @@ def check_reward_total(fn: Callable[[dict[str, int], Any], float]) -> bool:
     return _check_numbers("reward total", fn, cases, _reward_total, describe, digits=1)
 
 
+def check_circuit(waypoints: Sequence[Sequence[float]]) -> bool:
+    """Check that ``make_track`` accepts ``waypoints`` and that the circuit turns left and
+    right, each with a radius under 50 m somewhere, as ``track_a`` does (Section 5.2;
+    notebook 00, Exercise 2; :func:`.environments_exercises.circuit_failures`)."""
+    return _report("circuit", *circuit_failures(waypoints))
+
+
+def check_server_restart(
+    before: Sequence[tuple[int, str]], after: Sequence[tuple[int, str]], restarted: Any
+) -> bool:
+    """Check notebook 00's Exercise 4 (Section 5.3.1): ``before`` and ``after`` are each
+    server's (pid, endpoint) around the kill and ``pool.ensure_alive()``, which returned
+    ``restarted``. Right: ``[1]``, server 1 with a new pid and endpoint, server 0 untouched."""
+    return _report("server restart", *restart_failures(before, after, restarted))
+
+
+def check_bellman_backup(fn: Callable[[Any, np.ndarray], np.ndarray]) -> bool:
+    """Check ``fn(mdp, q)`` -> one Bellman optimality backup of the whole table,
+    Q(s, a) ← Σ_{s'} P(s' | s, a) [R(s, a, s') + γ max_{a'} Q(s', a')] with no future
+    after a terminal s' (whatever ``q`` holds in its row), against
+    ``thesis_lib.course.toy_mdp.bellman_optimality_backup`` (notebook 00, Exercise 5)."""
+    return _report("Bellman optimality backup", *bellman_backup_failures(fn))
+
+
+def check_q_learning_update(fn: Callable[..., float]) -> bool:
+    """Check ``fn(q, s, a, r, s_next, terminated, alpha, gamma)`` -> the TD error δ, having
+    updated ``q[s, a]`` in place by α δ, against
+    ``thesis_lib.course.toy_mdp.q_learning_update`` (notebook 00, Exercise 6)."""
+    return _report("Q-learning update", *q_learning_update_failures(fn))
+
+
 # --------------------------------------------------------------------------- notebook 01
 
 
@@ -285,6 +369,28 @@ def check_discrimination_fitness(fn: Callable[[np.ndarray], float]) -> bool:
             + (f" {features.tolist()}" if len(features) <= 3 else "")
         ),
     )
+
+
+def check_one_generation(fn: Callable[..., list[Any]]) -> bool:
+    """Check ``fn(population, toolbox, hp, rng, evaluate)`` -> the next population, lines 5-8
+    of Algorithm 1, against the kit's ``thesis_lib.neuroevolution.ga.one_generation`` on
+    small populations, draw for draw (notebook 01, Exercise 2; the cases and the comparison
+    are :func:`thesis_lib.course.ga_exercises.generation_failures`)."""
+    return _report("one generation", *ga_exercises.generation_failures(fn))
+
+
+def check_keep_elites(fn: Callable[[list[Any], list[Any], int], list[Any]]) -> bool:
+    """Check ``fn(parents, offspring, n)`` -> the next population with copies of the ``n``
+    fittest parents in the places of the ``n`` least fit offspring (elitism; notebook 01,
+    Exercise 3; :func:`thesis_lib.course.ga_exercises.elite_failures`)."""
+    return _report("elitism", *ga_exercises.elite_failures(fn))
+
+
+def check_initial_population(fn: Callable[[int, Any], np.ndarray]) -> bool:
+    """Check ``fn(n_genes, hp)`` -> line 3's ``(α0, D)`` initial population from
+    ``numpy.random.default_rng(hp.seed)``, uniform or Gaussian as ``hp.init_scheme`` says
+    (notebook 01, Exercise 4; :func:`thesis_lib.course.ga_exercises.initial_population_failures`)."""
+    return _report("initial population", *ga_exercises.initial_population_failures(fn))
 
 
 # --------------------------------------------------------------------------- notebook 02
@@ -377,14 +483,93 @@ def check_control_change(fn: Callable[[np.ndarray], float]) -> bool:
     )
 
 
+def check_race_loop(fn: Callable[..., float]) -> bool:
+    """Check ``fn(genes, env, features, steps)`` -> J of one race (Algorithm 2, line 3, for
+    one track; Sections 7.3-7.5): reset ``env`` (a ``PixelRaceEnv``), then ``steps`` times
+    x_t = ``features(frame)``, the Elman step from h_{t-1} (h_0 = 0), o_t, the control
+    mapping and ``env.step``; return distance - 0.003 damage + 0.2 v_max - 100 c. Compared
+    with the kit's race of the same controller, which the GA scores (notebook 02, Exercise 3;
+    :func:`thesis_lib.course.controller_exercises.race_loop_failures`)."""
+    return _report("race loop J", *race_loop_failures(fn))
+
+
+def _winner_fitness(fitness: np.ndarray, tournament_size: int) -> float:
+    """E[fitness of a tournament's winner]: α1 draws with replacement, the fittest wins;
+    sorted ascending, rank i wins with probability (i/n)^α1 - ((i-1)/n)^α1 (the reference)."""
+    f, n = np.sort(np.asarray(fitness, dtype=np.float64)), len(fitness)
+    ranks = np.arange(1, n + 1)
+    wins = (ranks / n) ** tournament_size - ((ranks - 1) / n) ** tournament_size
+    return float(np.sum(f * wins))
+
+
+def check_winner_fitness(fn: Callable[[np.ndarray, int], float]) -> bool:
+    """Check ``fn(fitness, tournament_size)`` -> the expected fitness of the winner of one
+    tournament of α1 = ``tournament_size`` drawn with replacement from a population with
+    these ``(α0,)`` fitness values, as DEAP's ``selTournament`` (the kit's selection) draws
+    them (notebook 02, Exercise 4)."""
+    rng = np.random.default_rng(13)
+    cases = [
+        (np.array([0.0, 1.0]), 2),
+        (np.array([1.0, 2.0, 3.0, 4.0]), 1),
+        (np.array([1.0, 2.0, 3.0, 4.0]), 3),
+        (np.array([0.0, 0.0, 5.0, -20.0, 0.0, 12.5]), 2),
+        (rng.normal(0.0, 10.0, 96), 10),
+        (rng.normal(0.0, 10.0, 96), 1),
+    ]
+    return _check_numbers(
+        "expected winner fitness",
+        fn,
+        cases,
+        _winner_fitness,
+        lambda f, k: f"α0 = {len(f)}, α1 = {k}" + (f", {f.tolist()}" if len(f) <= 6 else ""),
+        digits=4,
+    )
+
+
+def check_best_lost(fn: Callable[[int, int], float]) -> bool:
+    """Check ``fn(population_size, tournament_size)`` -> the probability that none of a
+    generation's α0 tournaments (α1 drawn with replacement each) picks the best individual,
+    so that without elitism selection alone loses it (notebook 02, Exercise 5)."""
+    cases = [(96, 2), (96, 10), (96, 1), (6, 2), (20, 2), (2, 1), (100, 3)]
+    return _check_numbers(
+        "best lost to selection",
+        fn,
+        cases,
+        lambda alpha0, alpha1: (1.0 - 1.0 / alpha0) ** (alpha0 * alpha1),
+        lambda alpha0, alpha1: f"α0 = {alpha0}, α1 = {alpha1}",
+        digits=6,
+    )
+
+
+def check_evaluations_to_pass(fn: Callable[..., Any]) -> bool:
+    """Check ``fn(evaluations, best_so_far, target)`` -> the evaluations used when the best
+    fitness first reached ``target`` (``>=``), or None if it never did, from an optimiser's
+    history after each generation (notebook 02, Exercise 8;
+    :func:`thesis_lib.course.controller_exercises.evaluations_failures`)."""
+    return _report("evaluations to pass", *evaluations_failures(fn))
+
+
 __all__ = [
     "REWARD_EVENTS",
+    "check_action_constants",
+    "check_bellman_backup",
     "check_bellman_targets",
     "check_best_copies",
+    "check_best_lost",
+    "check_circuit",
     "check_control_change",
     "check_discounted_return",
     "check_discrimination_fitness",
     "check_elman_step",
+    "check_evaluations_to_pass",
+    "check_fitted_q_loop",
+    "check_left_out_share",
     "check_mirror_pose",
+    "check_q_learning_update",
+    "check_race_loop",
     "check_reward_total",
+    "check_server_restart",
+    "check_softmax_probabilities",
+    "check_training_tuples",
+    "check_winner_fitness",
 ]

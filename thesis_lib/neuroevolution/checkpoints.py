@@ -67,7 +67,8 @@ class GAState:
     generation_best_fitness: list[float] = field(default_factory=list)
     wall_time_s: float = 0.0
     rng: random.Random = field(default_factory=random.Random)
-    """What DEAP's operators draw from during the run (:func:`_deap_draws_from`)."""
+    """What DEAP's operators draw from during the run
+    (:func:`thesis_lib.neuroevolution.ga.deap_draws_from`)."""
 
 
 def population_matrix(individuals: Sequence[Any], n_genes: int) -> np.ndarray:

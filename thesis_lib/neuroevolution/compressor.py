@@ -226,12 +226,28 @@ def fitness_ceiling_restarts(
     The objective only sees the normalised features, which after the last ReLU
     are non-negative unit vectors (or zero). So no network can beat the best
     arrangement of ``n_images`` free points in the positive orthant of the unit
-    sphere. This finds such an arrangement numerically (Adam on free points,
-    with a soft minimum, ``restarts`` random starts) and returns the exact
-    objective of the arrangement each start ends at. Each is a lower estimate of
-    the true ceiling (a local optimum); their spread shows how far apart the local
-    optima are. For 40 points in three dimensions they are about 1.0.
+    sphere. :func:`ceiling_arrangements` finds such arrangements numerically; this
+    returns the exact objective of each. Each is a lower estimate of the true ceiling
+    (a local optimum); their spread shows how far apart the local optima are. For 40
+    points in three dimensions they are about 1.0.
     """
+    arrangements = ceiling_arrangements(n_images, dims, restarts, steps, seed)
+    return [arrangement_fitness(points) for points in arrangements]
+
+
+def arrangement_fitness(points: np.ndarray) -> float:
+    """The Section 7.2 fitness of one ``(n_images, d)`` arrangement of feature points (as if
+    a network had computed them): :func:`discrimination_fitness` of a population of one."""
+    return float(discrimination_fitness(torch.as_tensor(points)[None])[0])
+
+
+def ceiling_arrangements(
+    n_images: int = 40, dims: int = 3, restarts: int = 3, steps: int = 2000, seed: int = 0
+) -> list[np.ndarray]:
+    """The ``(n_images, dims)`` non-negative points each restart of the ceiling search ends
+    at (Section 7.2's objective normalises them; :func:`fitness_ceiling_restarts` scores
+    them): Adam on free points with a soft minimum, from ``restarts`` uniform random
+    starts drawn from one ``torch.Generator`` seeded with ``seed``. No network is involved."""
     generator = torch.Generator().manual_seed(seed)
     rows, cols = torch.triu_indices(n_images, n_images, offset=1)
     found = []
@@ -247,6 +263,5 @@ def fitness_ceiling_restarts(
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
-        with torch.no_grad():
-            found.append(float(discrimination_fitness(F.relu(points)[None])[0]))
+        found.append(F.relu(points).detach().numpy().copy())
     return found

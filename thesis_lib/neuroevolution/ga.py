@@ -8,7 +8,8 @@ A genetic algorithm over flat parameter vectors θ (see :mod:`thesis_lib.common.
    ``selTournament``), two-point crossover of consecutive pairs with probability
    α2 (``cxTwoPoint``), Gaussian mutation of an individual with probability α3
    (``mutGaussian`` with mean μ1, standard deviation σ1 and a per-gene
-   probability ``indpb``), combined as DEAP's ``varAnd``;
+   probability ``indpb``), in the order of DEAP's ``varAnd``: :func:`one_generation`,
+   the loop written out, which :func:`neuroevolution` calls once per generation;
 3. EVALUATE-FITNESS-PARALLEL: only individuals whose fitness was invalidated
    by crossover or mutation are scored, all in one call of an :class:`Evaluator`;
 4. the offspring replace the population (no elitism, as published; optional here).
@@ -51,6 +52,7 @@ are the same as scoring every offspring; the memo lives only while the run does
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import random
 import time
@@ -59,11 +61,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import deap.algorithms
 import numpy as np
 import pandas as pd
 from deap import base, tools
-from deap.algorithms import varAnd
 from tqdm import tqdm
 
 from thesis_lib.common.evaluators import Evaluator, as_evaluator
@@ -152,15 +152,21 @@ def stacked_logbooks(
     return pd.concat(frames)
 
 
-_DEAP_MODULES_DRAWING = (tools.selection, tools.crossover, tools.mutation, deap.algorithms)
+GenerationStep = Callable[
+    [list[Any], base.Toolbox, NeuroevolutionHyperparameters, random.Random, Callable], list[Any]
+]
+"""What :func:`one_generation` is: (population, toolbox, hp, rng, evaluate) -> next population."""
+
+
+_DEAP_MODULES_DRAWING = (tools.selection, tools.crossover, tools.mutation)
 """The DEAP modules whose operators the GA calls, each calling ``random.<function>``."""
 
 
 @contextlib.contextmanager
-def _deap_draws_from(generator: random.Random):
-    """Within the block, DEAP's selection, crossover, mutation and ``varAnd`` draw from
-    ``generator`` (it has the ``random`` module's functions as methods), so no other
-    thread's use of the global ``random`` can change a run."""
+def deap_draws_from(generator: random.Random):
+    """Within the block, DEAP's selection, crossover and mutation draw from ``generator``
+    (it has the ``random`` module's functions as methods), so no other thread's use of the
+    global ``random`` can change a run; :func:`one_generation` draws its coins from it too."""
     previous = [module.random for module in _DEAP_MODULES_DRAWING]
     for module in _DEAP_MODULES_DRAWING:
         module.random = generator
@@ -171,7 +177,9 @@ def _deap_draws_from(generator: random.Random):
             module.random = original
 
 
-def _toolbox(hp: NeuroevolutionHyperparameters) -> base.Toolbox:
+def make_toolbox(hp: NeuroevolutionHyperparameters) -> base.Toolbox:
+    """DEAP's operators with Table 4.1's values: ``select`` (tournaments of α1), ``mate``
+    (two-point crossover), ``mutate`` (Gaussian, μ1, σ1, per-gene ``indpb``) and ``clone``."""
     toolbox = base.Toolbox()
     toolbox.register("select", tools.selTournament, tournsize=hp.tournament_size)
     toolbox.register("mate", tools.cxTwoPoint)
@@ -275,6 +283,7 @@ def neuroevolution(
     resume: bool = False,
     progress: bool = True,
     description: str = "neuroevolution",
+    generation: GenerationStep | None = None,
 ) -> NeuroevolutionResult:
     """NEUROEVOLUTION(θ, J, hyperparameters) of Algorithm 1.
 
@@ -289,6 +298,8 @@ def neuroevolution(
             the run continues from it up to ``hyperparameters.generations``.
         progress: show a tqdm bar with the generation, best and mean fitness (and the Dask
             dashboard of a :class:`~thesis_lib.common.dask.DaskEvaluator` that has one).
+        generation: the loop's body, lines 5-8, with :func:`one_generation`'s signature;
+            None runs :func:`one_generation` (notebook 01 passes a student's own).
 
     Returns:
         A :class:`NeuroevolutionResult`; ``best_individual`` is θ* (line 10).
@@ -299,7 +310,7 @@ def neuroevolution(
         raise ValueError(f"two-point crossover needs at least 2 genes; θ has {n_genes}")
     evaluator = as_evaluator(objective)
     memo: dict[bytes, float] | None = {} if getattr(evaluator, "deterministic", False) else None
-    toolbox = _toolbox(hp)
+    toolbox = make_toolbox(hp)
     checkpoint = Path(checkpoint_path) if checkpoint_path is not None else None
     started = time.perf_counter()
     if resume and checkpoint is not None and checkpoint.exists():
@@ -322,9 +333,9 @@ def neuroevolution(
     # A Dask evaluator's dashboard (thesis_lib.common.dask), beside the generation.
     dashboard = {"dashboard": link} if (link := getattr(evaluator, "dashboard_link", None)) else {}
     bar.set_postfix(gen=state.generation, **dashboard)
-    with contextlib.closing(bar), _deap_draws_from(state.rng):
+    with contextlib.closing(bar), deap_draws_from(state.rng):
         while state.generation < hp.generations:  # line 4: within the budget
-            _next_generation(state, toolbox, hp, evaluator, n_genes, memo)
+            _next_generation(state, toolbox, hp, evaluator, n_genes, memo, generation)
             last = state.logbook[-1]
             bar.update(1)
             bar.set_postfix(
@@ -372,6 +383,53 @@ def _first_generation(
     return state
 
 
+def one_generation(
+    population: list[Any],
+    toolbox: base.Toolbox,
+    hp: NeuroevolutionHyperparameters,
+    rng: random.Random,
+    evaluate: Callable[[list[Any]], None],
+) -> list[Any]:
+    """Lines 5-8 of Algorithm 1 (Section 4.2): one generation, as :func:`neuroevolution` runs it.
+
+    ``toolbox`` is :func:`make_toolbox`'s; its operators and the coins drawn here come
+    from ``rng`` (within :func:`deap_draws_from`), crossovers first, then mutations, in
+    the order of DEAP's ``varAnd``. ``evaluate`` scores the individuals it is given in
+    place; only the changed ones are given. Returns the next population.
+    """
+    parents = toolbox.select(population, len(population))  # line 5: α0 tournaments of α1
+    offspring = [toolbox.clone(parent) for parent in parents]  # a parent drawn twice: 2 copies
+    for i in range(1, len(offspring), 2):  # line 6: the pairs (0, 1), (2, 3), ...
+        if rng.random() < hp.crossover_probability:  # α2
+            toolbox.mate(offspring[i - 1], offspring[i])  # two-point crossover, in place
+            del offspring[i - 1].fitness.values, offspring[i].fitness.values
+    for child in offspring:  # line 7
+        if rng.random() < hp.mutation_probability:  # α3: this individual is mutated,
+            toolbox.mutate(child)  # each of its genes with probability indpb
+            del child.fitness.values
+    evaluate([child for child in offspring if not child.fitness.valid])  # line 8
+    if hp.elitism:  # off as published
+        offspring = keep_elites(population, offspring, hp.elitism, toolbox.clone)
+    return offspring
+
+
+def keep_elites(
+    parents: Sequence[Any],
+    offspring: Sequence[Any],
+    n: int,
+    clone: Callable[[Any], Any] = copy.deepcopy,
+) -> list[Any]:
+    """Elitism (not in Algorithm 1; ``elitism`` of the hyperparameters): copies of the ``n``
+    fittest ``parents`` take the places of the ``n`` least fit ``offspring`` (the first
+    ones on ties), the best elite in the lowest of those places. Returns a new list."""
+    elites = [clone(ind) for ind in tools.selBest(parents, n)]
+    worst = np.argsort(fitness_values(offspring), kind="stable")[:n]
+    kept = list(offspring)
+    for slot, elite in zip(sorted(worst), elites):
+        kept[slot] = elite
+    return kept
+
+
 def _next_generation(
     state: GAState,
     toolbox: base.Toolbox,
@@ -379,21 +437,21 @@ def _next_generation(
     evaluator: Evaluator,
     n_genes: int,
     memo,
+    generation: GenerationStep | None = None,
 ) -> None:
-    """One pass of Algorithm 1's loop (lines 6-8): select, vary, score the changed ones."""
-    offspring = toolbox.select(state.population, len(state.population))
-    offspring = varAnd(offspring, toolbox, hp.crossover_probability, hp.mutation_probability)
-    invalid = [ind for ind in offspring if not ind.fitness.valid]
-    _evaluate(evaluator, invalid, n_genes, memo)
-    if hp.elitism:
-        elites = [toolbox.clone(ind) for ind in tools.selBest(state.population, hp.elitism)]
-        worst = np.argsort(fitness_values(offspring), kind="stable")[: hp.elitism]
-        for slot, elite in zip(sorted(worst), elites):
-            offspring[slot] = elite
-    state.population[:] = offspring
+    """One pass of Algorithm 1's loop: :func:`one_generation` (or ``generation``), then its
+    record: the hall of fame, and the logbook's row with the number of evaluations."""
+    scored: list[Any] = []
+
+    def evaluate(individuals: list[Any]) -> None:
+        scored.extend(individuals)
+        _evaluate(evaluator, individuals, n_genes, memo)
+
+    step = one_generation if generation is None else generation
+    state.population[:] = step(state.population, toolbox, hp, state.rng, evaluate)
     state.generation += 1
     state.hall_of_fame.update(state.population)
-    _record(state, len(invalid), n_genes)
+    _record(state, len(scored), n_genes)
 
 
 def _result(

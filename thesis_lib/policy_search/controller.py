@@ -189,8 +189,8 @@ def evaluate_population(
 ) -> PopulationEvaluation | tuple[PopulationEvaluation, dict[str, np.ndarray]]:
     """Policy evaluation of a whole generation as ONE race batch (Algorithm 2's J, batched).
 
-    Car ``t * N + k`` is controller ``k`` on track ``t``. Each control step runs
-    one CNN forward over all ``N * T`` frames, one step of one
+    Car ``t * N + k`` is controller ``k`` on track ``t``. Each control step of
+    :func:`race_population` runs one CNN forward over all ``N * T`` frames, one step of one
     ``ElmanController(n_controllers=N * T)`` and one ``RaceBatch.step``. With
     ``record=True`` it also returns the per-step ``poses`` ``(S+1, N*T, 3)``,
     ``frames`` ``(S+1, N*T, 64, 64)`` (the frame seen before each action; the
@@ -216,39 +216,75 @@ def torch_threads(threads: int | None):
 
 def _evaluate_population(pop: np.ndarray, cnn, config: PolicyEvaluationConfig, record: bool):
     n, tracks = pop.shape[0], tuple(config.tracks)
-    cnn = prepare_cnn(cnn)
+    log = RaceLog(record)
+    per_track, signals = race_population(pop, prepare_cnn(cnn), config, log)
+    kept = {k: np.asarray(signals[k]).reshape(len(tracks), n).T for k in SIGNAL_TERMS}
+    kept["ever_off_track"] = log.off_steps.reshape(len(tracks), n).T
+    result = PopulationEvaluation(per_track.min(axis=1), per_track, kept, tracks)
+    return (result, log.arrays()) if record else result
+
+
+def race_population(
+    population: np.ndarray, cnn: FrozenCompressor, config: PolicyEvaluationConfig, log: RaceLog
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The races of Algorithm 2's J (line 3; Sections 7.3-7.5): every controller drives every
+    track of ``config`` at once, car ``t * N + k`` being controller ``k`` on track ``t``.
+    Returns the ``(N, T)`` Section 7.5 fitness of each race and the race signals."""
+    n, tracks = len(population), tuple(config.tracks)
     batch = RaceBatch([t for t in tracks for _ in range(n)], config.race_config())
     controller = ElmanController(n_controllers=n * len(tracks))
-    controller.load_population(torch.as_tensor(np.tile(pop, (len(tracks), 1))))
-    controller.reset()  # the hidden state is reset at the start of every race
-    frames = batch.reset()
-    off_steps = np.zeros(batch.num_cars, dtype=np.int64)
-    log: dict[str, list[np.ndarray]] = {"poses": [], "frames": [], "actions": [], "outputs": []}
-    steps = config.race_config().episode_control_steps
+    controller.load_population(torch.as_tensor(np.tile(population, (len(tracks), 1))))
+    controller.reset()  # h_0 = 0: the hidden state is reset at the start of every race
+    frames = batch.reset()  # every car on its start line, at rest
     with torch.inference_mode():
-        for _ in range(steps):
-            if record:
-                log["poses"].append(batch.pose.copy())
-                log["frames"].append(frames.copy())
-            features = cnn_features(cnn, frames, config.normalise_features)
-            outputs = controller(features).numpy()
-            actions = control_mapping(outputs)
+        for _ in range(config.race_config().episode_control_steps):
+            log.observed(batch.pose, frames)
+            features = cnn_features(cnn, frames, config.normalise_features)  # x_t
+            outputs = controller(features).numpy()  # h_t from x_t and h_{t-1}; o_t
+            actions = control_mapping(outputs)  # steering, acceleration (Section 7.4)
+            # 9 physics steps; the car adds to its distance, damage, top speed and c
             frames, signals = batch.step(actions, observe=True)
-            off_steps += signals["off_track"]
-            if record:
-                log["actions"].append(actions)
-                log["outputs"].append(outputs.astype(np.float64))
-    if record:
-        log["poses"].append(batch.pose.copy())
-        log["frames"].append(frames.copy())
+            log.acted(actions, outputs, signals["off_track"])
+    log.observed(batch.pose, frames)  # where the race ended
     signals = batch.signals()
-    per_track = race_fitness(signals).reshape(len(tracks), n).T
-    kept = {k: np.asarray(signals[k]).reshape(len(tracks), n).T for k in SIGNAL_TERMS}
-    kept["ever_off_track"] = off_steps.reshape(len(tracks), n).T
-    result = PopulationEvaluation(per_track.min(axis=1), per_track, kept, tracks)
-    if record:
-        return result, {k: np.stack(v) for k, v in log.items()}
-    return result
+    return race_fitness(signals).reshape(len(tracks), n).T, signals
+
+
+RECORDED = ("poses", "frames", "actions", "outputs")
+"""The per-step arrays a recording :class:`RaceLog` keeps."""
+
+
+class RaceLog:
+    """What :func:`race_population` keeps of a race besides its signals: the control steps
+    each car ended off the asphalt and, with ``record=True``, every step's ``poses``,
+    ``frames`` (the frame seen before each action, and the last one), ``actions`` and
+    ``outputs``."""
+
+    def __init__(self, record: bool = False) -> None:
+        self.record = record
+        self.off_steps: np.ndarray | None = None
+        """``(N*T,)`` control steps each car ended off the asphalt (None before the first)."""
+        self.steps: dict[str, list[np.ndarray]] = {k: [] for k in RECORDED}
+
+    def observed(self, poses: np.ndarray, frames: np.ndarray) -> None:
+        """Where the cars are and what they see, before a control step (and at the end)."""
+        if self.record:
+            self.steps["poses"].append(poses.copy())
+            self.steps["frames"].append(frames.copy())
+
+    def acted(self, actions: np.ndarray, outputs: np.ndarray, off_track: np.ndarray) -> None:
+        """A control step's actions and RNN outputs, and which cars it left off the asphalt."""
+        if self.off_steps is None:
+            self.off_steps = np.zeros(len(off_track), dtype=np.int64)
+        self.off_steps += off_track
+        if self.record:
+            self.steps["actions"].append(actions)
+            self.steps["outputs"].append(outputs.astype(np.float64))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The recorded steps stacked: ``poses (S+1, N*T, 3)``, ``frames (S+1, N*T, 64, 64)``,
+        ``actions (S, N*T, 2)``, ``outputs (S, N*T, 3)``."""
+        return {k: np.stack(v) for k, v in self.steps.items()}
 
 
 class BatchedPolicyEvaluator:

@@ -9,7 +9,8 @@ online loop around it (lines 6-14) is :func:`thesis_lib.rcnfq.online.rc_nfq`.
   Figures 8.1-8.4 and 8.7. α_len and α_eps belong to the online loop
   (:class:`thesis_lib.rcnfq.online.OnlineConfig`).
 * :class:`FittedQ` -- the Q-network Q and the target network Q̂ (lines 2-4) and
-  :meth:`FittedQ.fit`, the fitted-Q iterations after an episode (lines 15-24).
+  :meth:`FittedQ.fit`, the fitted-Q iterations after an episode (lines 15-24), whose
+  loop is :meth:`FittedQ.iterate` (short, so that notebook 03 can show it).
 * :func:`pattern_set` -- the training targets y = r + γ max_a' Q̂(s', a') (line 17).
 * :func:`select_action` -- ε-greedy selection (lines 9-10), with softmax as the
   option Section 9.3 proposes; it returns the predicted Q of a greedy action and
@@ -74,7 +75,7 @@ from __future__ import annotations
 
 import copy
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -353,42 +354,59 @@ class FittedQ:
         hp, batch, fit, checkpoint = self._begin(data, hyperparameters, checkpoint_dir)
         start = fit.next_iteration
         stop = max(start, hp.iterations if stop_after is None else min(stop_after, hp.iterations))
-        targets: torch.Tensor | None = None
-        bar = tqdm(
+        with tqdm(
             range(start, stop),
             total=hp.iterations,
             initial=start,
             disable=not progress,
             desc="RC-NFQ fit",
             leave=False,
-        )
-        for k in bar:
-            if k % hp.target_update_every == 0:  # lines 19-23: Q̂ ← Q
-                if k > start:
-                    fit.next_iteration = k
-                    checkpoint.save(self, fit)
-                self.q_target.load_state_dict(self.q.state_dict())
-                fit.history.target_updates.append(k)
-                targets = None
-            if targets is None:  # line 17, once per target period
-                targets = pattern_set(
-                    self.q_target, batch.frames, batch.rewards, batch.next_index, hp.gamma
-                )
-            train_loss = self._train_iteration(batch, targets, fit)  # lines 16 and 18
-            if fit.history.record(k, train_loss, self._validation_loss(batch, targets)):
-                fit.best_state = cpu_state(self.q)
-            if on_iteration is not None:
-                on_iteration(k, fit.history)
-            bar.set_postfix(
-                train=f"{train_loss:.4f}",
-                val=f"{fit.history.validation_loss[-1]:.4f}",
-                refresh=False,
-            )
-        bar.close()
+        ) as bar:
+
+            def report(k: int, history: FitHistory) -> None:
+                if on_iteration is not None:
+                    on_iteration(k, history)
+                train, val = history.train_loss[-1], history.validation_loss[-1]
+                bar.set_postfix(train=f"{train:.4f}", val=f"{val:.4f}", refresh=False)
+
+            self.iterate(batch, fit, bar, checkpoint, report)
         fit.next_iteration = stop
         if stop > start or not checkpoint.exists():
             checkpoint.save(self, fit)
         return self._finish(fit, checkpoint, stop, restore_best)
+
+    def iterate(
+        self,
+        batch: FitBatch,
+        fit: FitState,
+        iterations: Iterable[int],
+        checkpoint: FitCheckpoint,
+        report: Callable[[int, FitHistory], Any],
+    ) -> None:
+        """The fitted-Q iterations, Algorithm 3 lines 15-24 (Section 4.3): what :meth:`fit` runs.
+
+        Every α_freq iterations Q̂ ← Q and the targets y = r + γ max_a' Q̂(s', a') are
+        recomputed (they change only when Q̂ does); every iteration is one RMSprop step on
+        all training tuples, or one epoch of mini-batch steps, and records both losses.
+        """
+        hp, targets, start = self.hyperparameters, None, fit.next_iteration
+        for k in iterations:  # line 15
+            if k % hp.target_update_every == 0:  # lines 19-23: every α_freq iterations
+                if k > start:  # a checkpoint at each target update, to resume from
+                    fit.next_iteration = k
+                    checkpoint.save(self, fit)
+                self.q_target.load_state_dict(self.q.state_dict())  # Q̂ ← Q
+                fit.history.target_updates.append(k)
+                targets = None
+            if targets is None:  # line 17, once per target period (or on resuming)
+                targets = pattern_set(
+                    self.q_target, batch.frames, batch.rewards, batch.next_index, hp.gamma
+                )
+            train_loss = self._train_iteration(batch, targets, fit)  # lines 16 and 18
+            validation_loss = self._validation_loss(batch, targets)
+            if fit.history.record(k, train_loss, validation_loss):  # lowest so far: keep it
+                fit.best_state = cpu_state(self.q)
+            report(k, fit.history)
 
     def _begin(
         self,
