@@ -36,12 +36,12 @@ def _seconds(item) -> float:
 
 
 SOLUTION_SECONDS = {
-    "00_environments_solutions.ipynb": 14,
-    "01_cnn_compressor_evolution_solutions.ipynb": 29,
-    "02_rnn_controller_evolution_solutions.ipynb": 65,
-    "03_rcnfq_solutions.ipynb": 87,
+    "00_environments_solutions.ipynb": 27,
+    "01_cnn_compressor_evolution_solutions.ipynb": 54,
+    "02_rnn_controller_evolution_solutions.ipynb": 35,
+    "03_rcnfq_solutions.ipynb": 114,
 }
-"""Seconds each exercise-solution notebook took under `make test` on 2 cores (2026-12-16)."""
+"""Seconds each exercise-solution notebook took under `make test` on 2 cores (2026-12-17, fresh clone of 846df27)."""
 
 
 def pytest_collection_modifyitems(items) -> None:

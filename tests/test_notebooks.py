@@ -19,7 +19,7 @@ from thesis_lib.kit.notebooks import (
 from thesis_lib.kit.pages import markdown_math, notebook_page
 
 
-@pytest.mark.long_running(seconds=320)
+@pytest.mark.long_running(seconds=594)
 def test_every_notebook_runs_at_the_quick_budget_and_its_report_lists_every_item(
     tmp_path, subtests
 ):

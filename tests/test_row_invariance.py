@@ -133,7 +133,7 @@ TESTS = Path(__file__).resolve().parent
 CHILD = "THESIS_KIT_INVARIANCE_CHILD"
 
 
-@pytest.mark.long_running(seconds=45)
+@pytest.mark.long_running(seconds=92)
 @pytest.mark.parametrize("level", ["default", "avx2"])
 @pytest.mark.skipif(CHILD in os.environ, reason="already in a dispatch-level subprocess")
 def test_every_invariance_holds_at_an_older_dispatch_level(level):
