@@ -11,7 +11,13 @@ import numpy as np
 import pytest
 
 from thesis_lib.rcnfq.history import FitHistory
-from thesis_lib.results.chapter8_items import save_batch_modes, save_figure_8_7, save_rewards
+from thesis_lib.rcnfq.summaries import curve_roughness
+from thesis_lib.results.chapter8_items import (
+    save_batch_modes,
+    save_figure_8_7,
+    save_rewards,
+    smoothest_curve,
+)
 
 
 def history(validation, train=None, iterations=None) -> FitHistory:
@@ -127,3 +133,37 @@ def test_the_2016_wiring_items_come_from_one_run_of_the_loop_with_that_wiring(tm
     }
     assert not list(tmp_path.glob("table_8_5.*"))  # the default wiring's items are untouched
     plt.close("all")
+
+
+def _sweep(smooth_rate: float) -> dict:
+    """Eight 400-iteration curves, all noisy except the mini-batch one at ``smooth_rate``."""
+    rng = np.random.default_rng(0)
+    sweep = {}
+    for lr in (1e-3, 2.5e-4, 1e-4, 2.5e-5):
+        for full in (True, False):
+            curve = np.linspace(1.3, 1.0, 400)
+            if lr != smooth_rate or full:
+                curve = curve + rng.normal(0, 0.05, 400)
+            sweep[(lr, full)] = history(curve)
+    return sweep
+
+
+@pytest.mark.parametrize("smooth_rate, claim", [(2.5e-5, "holds"), (1e-3, "does not hold")])
+def test_figure_8_2_names_the_smoothest_curve_against_the_thesis(smooth_rate, claim):
+    text, values = smoothest_curve(_sweep(smooth_rate))
+    assert values["smoothest"] == f"{smooth_rate:g} mini"
+    assert values["claim smoothest_at_2.5e-5"] == claim
+    assert "thesis 1.07 at epoch 396" in text
+    # iteration 396 of the 2.5e-5 curves is read where the curve is that long
+    assert {k for k in values if k.startswith("loss at 396")} == {
+        "loss at 396 full batch",
+        "loss at 396 mini batch",
+    }
+
+
+def test_curve_roughness_is_scale_free_and_orders_jagged_above_smooth():
+    smooth = np.linspace(2.0, 1.0, 100)
+    jagged = smooth + np.where(np.arange(100) % 2, 0.1, -0.1)
+    assert curve_roughness(jagged) > 5 * curve_roughness(smooth)
+    assert curve_roughness(10 * jagged) == pytest.approx(curve_roughness(jagged))
+    assert np.isnan(curve_roughness([1.0]))

@@ -187,3 +187,13 @@ def recover_q_taken(
         source=episode.source,
         n_actions=episode.n_actions,
     )
+
+
+def curve_roughness(validation_loss: list[float] | np.ndarray) -> float:
+    """How jagged a learning curve is (Figure 8.2's "smoothest curve", Section 8.3.2): the
+    mean absolute change of the validation loss from one iteration to the next, over the
+    curve's mean, so curves of different loss scales compare. NaN for fewer than 2 points."""
+    loss = np.asarray(validation_loss, dtype=np.float64)
+    if loss.size < 2:
+        return float("nan")
+    return float(np.mean(np.abs(np.diff(loss))) / np.mean(np.abs(loss)))

@@ -40,7 +40,7 @@ from thesis_lib.experiments.claims import all_hold, claim_values, describe_besid
 from thesis_lib.networks import QNetwork
 from thesis_lib.rcnfq.history import FitHistory
 from thesis_lib.rcnfq.online import OnlineConfig, OnlineRun, SideFit
-from thesis_lib.rcnfq.summaries import episode_mean_q, experience_q_summary
+from thesis_lib.rcnfq.summaries import curve_roughness, episode_mean_q, experience_q_summary
 from thesis_lib.results import artefacts
 from thesis_lib.results.plots import rcnfq as plots
 from thesis_lib.results.registry import item, thesis_q_frame, wiring_key
@@ -237,19 +237,51 @@ def save_sweep(
     else:
         verdict82 = (
             f"The {len(sweep)} learning curves regenerated on the simulated robot's batch 2 "
-            f"({detail} each, Q̂ every {any_fit.hyperparameters['target_update_every']}); "
-            "compare the noise of full vs mini batch with the thesis's panels."
+            f"({detail} each, Q̂ every {any_fit.hyperparameters['target_update_every']}). "
         )
-    status = "differs" if scaled_down is not None else "regenerated"
+    smoothness, smooth_values = smoothest_curve(sweep)
+    # The loss scale follows the simulated rewards, so the testable claim is the ranking.
+    holds = smooth_values["claim smoothest_at_2.5e-5"] == "holds"
+    status = "reproduced" if scaled_down is None and holds else "differs"
     artefacts.save_figure(
         key82,
         fig,
         results,
         status=status,
-        verdict=verdict82,
-        values={"iterations": any_fit.iterations_done, **best_losses},
+        verdict=verdict82 + smoothness,
+        values={"iterations": any_fit.iterations_done, **best_losses, **smooth_values},
     )
     return table, fig
+
+
+def smoothest_curve(sweep: dict[tuple[float, bool], FitHistory]) -> tuple[str, dict[str, Any]]:
+    """Figure 8.2 against Section 8.3.2's sentence: which η gives the smoothest validation
+    curve (:func:`curve_roughness`; thesis 2.5e-5), and where the 2.5e-5 curves stand at the
+    thesis's epoch 396 (thesis 1.07; the kit's loss scale follows its simulated rewards)."""
+    thesis = item("Figure 8.2").thesis_values
+    rough = {k: curve_roughness(h.validation_loss) for k, h in sweep.items()}
+    lr, full = min(rough, key=lambda k: (np.nan_to_num(rough[k], nan=np.inf), k))
+    holds = lr == thesis["smoothest_learning_rate"]
+    epoch = thesis["epoch"]
+    at_epoch = {
+        f"{'full' if f else 'mini'} batch": h.validation_loss[epoch - 1]
+        for (rate, f), h in sorted(sweep.items())
+        if rate == thesis["smoothest_learning_rate"] and len(h.validation_loss) >= epoch
+    }
+    where = ", ".join(f"{mode} {loss:.3f}" for mode, loss in at_epoch.items()) or "not reached"
+    text = (
+        f"Smoothest curve (least mean change per iteration over its mean): η = {lr:g} "
+        f"{'full' if full else 'mini'} batch, thesis η = {thesis['smoothest_learning_rate']:g} "
+        f"({'holds' if holds else 'does not hold'}). The η = "
+        f"{thesis['smoothest_learning_rate']:g} curves at iteration {epoch}: {where} "
+        f"(thesis {thesis['validation_loss']:.2f} at epoch {epoch})."
+    )
+    values = {
+        "smoothest": f"{lr:g} {'full' if full else 'mini'}",
+        "claim smoothest_at_2.5e-5": "holds" if holds else "does not hold",
+        **{f"loss at {epoch} {mode}": loss for mode, loss in at_epoch.items()},
+    }
+    return text, values
 
 
 def sweep_histories(side_histories: dict[str, FitHistory]) -> dict[tuple[float, bool], FitHistory]:

@@ -123,7 +123,15 @@ _ITEMS = [
         NB_RCNFQ,
         {"iterations": 1000, "learning_rate": 1e-3, "target_update_every": 200},
     ),
-    Item("Figure 8.2", "Learning curves by RMSprop learning rate, mini- vs full-batch", NB_RCNFQ),
+    Item(
+        "Figure 8.2",
+        "Learning curves by RMSprop learning rate, mini- vs full-batch",
+        NB_RCNFQ,
+        # Section 8.3.2: "The smoothest validation set learning curve was obtained with an
+        # RMSprop learning rate of 2.5e-5, which reached a validation loss of 1.07 at epoch
+        # number 396" (the batch mode is not named; both 2.5e-5 curves are compared).
+        {"smoothest_learning_rate": 2.5e-5, "validation_loss": 1.07, "epoch": 396},
+    ),
     Item(
         "Table 8.3",
         "Best validation loss for different RMSprop hyperparameters (batch 2)",
