@@ -237,7 +237,7 @@ def save_sweep(
     else:
         verdict82 = (
             f"The {len(sweep)} learning curves regenerated on the simulated robot's batch 2 "
-            f"({detail} each, Q̂ every {any_fit.hyperparameters['target_update_every']}). "
+            f"({detail} each, Q̂ every {any_fit.hyperparameters['target_update_every']})."
         )
     smoothness, smooth_values = smoothest_curve(sweep)
     # The loss scale follows the simulated rewards, so the testable claim is the ranking.
@@ -248,7 +248,7 @@ def save_sweep(
         fig,
         results,
         status=status,
-        verdict=verdict82 + smoothness,
+        verdict=f"{verdict82} {smoothness}",
         values={"iterations": any_fit.iterations_done, **best_losses, **smooth_values},
     )
     return table, fig
