@@ -5,6 +5,7 @@ import pytest
 
 from thesis_lib.experiments.budgets import rcnfq_settings, scaled_down_label
 from thesis_lib.experiments.chapter8 import (
+    batch_mode_name,
     beats_random,
     experiment_config,
     overfitting_pattern,
@@ -51,12 +52,15 @@ def test_the_last_episode_must_beat_every_random_episode_not_just_episode_1():
         beats_random(0.0, [])
 
 
-def test_the_thesis_plan_is_16600_iterations_and_runs_the_figure_8_7_twin_once():
+def test_the_thesis_plan_is_29800_iterations_and_runs_the_figure_8_7_twin_once():
     config = experiment_config("thesis")
     fits = side_fits(config, rcnfq_settings("thesis"))
     loop = sum(config.fit_hyperparameters(k).iterations for k in range(config.n_fits()))
     assert loop == 1000 + 1650 + 1650
-    assert sum(f.hyperparameters.iterations for f in fits.values()) == 8 * 1000 + 2 * 1650 + 1000
+    # the sweep, the two other batch modes, 2 more seeds x 2 modes x 2 batches, Figure 8.7
+    sides = 8 * 1000 + 2 * 1650 + 2 * 2 * 2 * 1650 + 1000
+    assert sum(f.hyperparameters.iterations for f in fits.values()) == sides
+    assert loop + sides == 29800
     # at the thesis budget the dropout-on twin of Figure 8.7 is the sweep's η = 2.5e-4 mini fit
     assert "with_dropout" not in fits and with_dropout_name(fits) == sweep_name(2.5e-4, False)
     twin = fits[with_dropout_name(fits)].hyperparameters
@@ -70,6 +74,15 @@ def test_the_thesis_plan_is_16600_iterations_and_runs_the_figure_8_7_twin_once()
     # Figures 8.3/8.4: the batch mode the thesis did not keep
     assert fits["other_batch_mode_2"].hyperparameters.full_batch is False
     assert fits["other_batch_mode_3"].hyperparameters.full_batch is True
+    # ... and both modes again with 2 more fit seeds each (3 seeds per mode), on the same batch
+    for k in (1, 2):
+        kept = experiment_config("thesis").fit_hyperparameters(k)
+        for full in (True, False):
+            again = [fits[batch_mode_name(k, full, j)] for j in (1, 2)]
+            assert [f.hyperparameters.full_batch for f in again] == [full, full]
+            assert [f.hyperparameters.seed for f in again] == [kept.seed + 1, kept.seed + 2]
+            assert all(f.after_episode == k and f.max_steps is None for f in again)
+        assert batch_mode_name(k, True, 3) not in fits
 
 
 def test_the_quick_plan_runs_its_own_dropout_twin():

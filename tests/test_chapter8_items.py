@@ -167,3 +167,24 @@ def test_curve_roughness_is_scale_free_and_orders_jagged_above_smooth():
     assert curve_roughness(jagged) > 5 * curve_roughness(smooth)
     assert curve_roughness(10 * jagged) == pytest.approx(curve_roughness(jagged))
     assert np.isnan(curve_roughness([1.0]))
+
+
+@pytest.mark.parametrize(
+    "mini_bests, full_bests, expected, phrase",
+    [
+        ([0.90, 0.92, 0.91], [1.00, 0.98, 0.99], "reproduced", "every mini-batch seed beat"),
+        ([0.90, 1.05, 0.91], [1.00, 0.98, 0.99], "differs", "within the seeds' spread"),
+        ([1.10, 1.05, 1.08], [1.00, 0.98, 0.99], "differs", "full batch lower on average"),
+    ],
+)
+def test_batch_mode_figures_test_the_ordering_against_the_seeds_spread(
+    tmp_path, mini_bests, full_bests, expected, phrase
+):
+    fulls = [history(np.linspace(1.2, b, 50)) for b in full_bests]
+    minis = [history(np.linspace(1.2, b, 50)) for b in mini_bests]
+    save_batch_modes({"Figure 8.3": (fulls, minis)}, tmp_path, None)
+    plt.close("all")
+    sidecar = json.loads((tmp_path / "figure_8_3.json").read_text())
+    assert sidecar["status"] == expected
+    assert phrase in sidecar["verdict"]
+    assert sidecar["values"]["mini_best_per_seed"] == pytest.approx(mini_bests)

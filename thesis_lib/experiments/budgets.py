@@ -110,6 +110,7 @@ RCNFQ: Mapping[str, Mapping[str, Any]] = {
         "no_dropout_iterations": 150,
         "no_dropout_every": 50,
         "random_episodes": 2,
+        "batch_mode_seeds": 2,
     },
     "thesis": {
         "episode_length": OnlineConfig().episode_length,
@@ -120,13 +121,17 @@ RCNFQ: Mapping[str, Mapping[str, Any]] = {
         "no_dropout_iterations": _NO_DROPOUT.iterations,
         "no_dropout_every": _NO_DROPOUT.target_update_every,
         "random_episodes": 3,
+        "batch_mode_seeds": 3,
     },
 }
 """Notebook 03 and ``python -m thesis_lib.experiments.chapter8 make-experience``: steps per episode; the iteration scale of the loop's fits (1 = the
 thesis's 1000, 1650 and 1650); the Figure 8.2 sweep's and Figure 8.7's iterations
 and target period (the thesis gives neither length; 1000 and 200 are batch 1's,
 this kit's choice); ``subset_steps``, the steps of episode 2 these side fits use
-(None: all); and how many ε = 1 episodes measure the random policy for Table 8.4."""
+(None: all); how many ε = 1 episodes measure the random policy for Table 8.4; and how
+many fit seeds (dropout masks and mini-batch order; the loop's own fit is the first) each
+batch mode of Figures 8.3 and 8.4 gets, so their verdicts test the thesis's ordering
+against the seeds' spread (one seed decided it before; issue 27)."""
 
 
 def knobs(budgets: Mapping[str, Mapping[str, Any]], budget: str) -> dict[str, Any]:

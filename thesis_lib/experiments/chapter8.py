@@ -72,6 +72,12 @@ def sweep_name(learning_rate: float, full_batch: bool) -> str:
     return f"sweep_lr{learning_rate:g}_{'full' if full_batch else 'mini'}"
 
 
+def batch_mode_name(after_fit: int, full_batch: bool, seed_offset: int) -> str:
+    """The side fit repeating fit ``after_fit``'s batch in one batch mode with fit seed
+    ``seed + seed_offset`` (Figures 8.3 and 8.4 over several seeds)."""
+    return f"batch_mode_{after_fit + 1}_{'full' if full_batch else 'mini'}_seed{seed_offset}"
+
+
 def side_fits(config: OnlineConfig, settings: dict[str, Any]) -> dict[str, SideFit]:
     """The comparison fits of Chapter 8, by name, beside the loop of ``config``.
 
@@ -79,6 +85,8 @@ def side_fits(config: OnlineConfig, settings: dict[str, Any]) -> dict[str, SideF
       batch 1, on batch 2, Q̂ every ``sweep_every``, η in :data:`SWEEP_LEARNING_RATES`.
     * ``other_batch_mode_2`` / ``_3`` -- the batch mode the thesis did not keep, after
       episodes 2 (mini batch, Figure 8.3) and 3 (full batch, Figure 8.4).
+    * ``batch_mode_<2|3>_<full|mini>_seed<j>`` -- both batch modes again with fit seed
+      ``seed + j``, j = 1 .. ``batch_mode_seeds`` - 1 (:func:`batch_mode_name`).
     * ``no_dropout`` -- Figure 8.7 (mini batch, η = 2.5e-4, no dropout) and
       ``with_dropout``, the same fit with dropout, drawn beside it. When the sweep's
       (2.5e-4, mini) fit has the same settings, it is that fit and not run twice.
@@ -101,6 +109,10 @@ def side_fits(config: OnlineConfig, settings: dict[str, Any]) -> dict[str, SideF
         kept = config.fit_hyperparameters(k)
         name = f"other_batch_mode_{k + 1}"
         fits[name] = SideFit(name, k, replace(kept, full_batch=not kept.full_batch))
+        for j in range(1, settings.get("batch_mode_seeds", 1)):
+            for full in (True, False):
+                again = replace(kept, full_batch=full, seed=kept.seed + j)
+                fits[batch_mode_name(k, full, j)] = SideFit(batch_mode_name(k, full, j), k, again)
     no_dropout = preset(
         "no_dropout",
         iterations=settings["no_dropout_iterations"],

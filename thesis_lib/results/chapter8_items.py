@@ -29,6 +29,7 @@ import pandas as pd
 from thesis_lib.common.flat_params import parameter_count
 from thesis_lib.experiments.chapter8 import (
     SWEEP_LEARNING_RATES,
+    batch_mode_name,
     beats_random,
     figure_8_6_claims,
     overfitting_pattern,
@@ -293,21 +294,74 @@ def sweep_histories(side_histories: dict[str, FitHistory]) -> dict[tuple[float, 
     }
 
 
+def batch_mode_histories(run: OnlineRun) -> dict[str, tuple[list[FitHistory], list[FitHistory]]]:
+    """Figures 8.3 and 8.4's fits, ``{key: (full-batch fits, mini-batch fits)}``, each list
+    seed 0 first (the loop's own fit or ``other_batch_mode_<2|3>``), then the side fits
+    of :func:`~thesis_lib.experiments.chapter8.batch_mode_name` the run made."""
+    side = run.side_histories
+    pairs = {}
+    for key, k in (("Figure 8.3", 1), ("Figure 8.4", 2)):
+        kept_full = run.config.fit_hyperparameters(k).full_batch
+        other = side[f"other_batch_mode_{k + 1}"]
+        first = {kept_full: run.histories[k], not kept_full: other}
+        modes = []
+        for full in (True, False):
+            seeds, j = [first[full]], 1
+            while batch_mode_name(k, full, j) in side:
+                seeds.append(side[batch_mode_name(k, full, j)])
+                j += 1
+            modes.append(seeds)
+        pairs[key] = (modes[0], modes[1])
+    return pairs
+
+
+def _bests(fits: list[FitHistory]) -> np.ndarray:
+    return np.array([h.best_validation_loss for h in fits], dtype=float)
+
+
+def batch_mode_verdict(fulls: list[FitHistory], minis: list[FitHistory]) -> tuple[str, bool]:
+    """The thesis's ordering (mini batch lower) against the seeds' spread: it holds only when
+    every mini-batch seed's best validation loss is below every full-batch seed's."""
+    full, mini = _bests(fulls), _bests(minis)
+    holds = bool(mini.max() < full.min())
+    if len(full) == 1 and len(mini) == 1:
+        return (
+            f"{'mini' if holds else 'full'} batch reached the lower validation loss (one seed)",
+            holds,
+        )
+    spread = (
+        f"best validation loss over {len(full)} and {len(mini)} fit seeds: full "
+        f"{full.mean():.3f} ({full.min():.3f}-{full.max():.3f}), mini {mini.mean():.3f} "
+        f"({mini.min():.3f}-{mini.max():.3f})"
+    )
+    if holds:
+        return f"every mini-batch seed beat every full-batch seed, {spread}", True
+    if mini.mean() < full.mean():
+        return f"mini batch lower on average but within the seeds' spread, {spread}", False
+    return f"full batch lower on average, {spread}", False
+
+
 def save_batch_modes(
-    pairs: dict[str, tuple[FitHistory, FitHistory]],
+    pairs: dict[str, tuple[FitHistory | list[FitHistory], FitHistory | list[FitHistory]]],
     results: Path,
     scaled_down: str | None,
     wiring: str = "thesis",
 ) -> tuple[pd.DataFrame, list[Any]]:
-    """Figures 8.3 and 8.4: ``pairs[key] = (full-batch, mini-batch)`` fits on one batch
-    (``key`` is the thesis number; the item is saved under ``wiring``'s key).
+    """Figures 8.3 and 8.4: ``pairs[key] = (full-batch, mini-batch)`` fits on one batch, each
+    one fit or a list over fit seeds, seed 0 first (:func:`batch_mode_histories`; ``key``
+    is the thesis number; the item is saved under ``wiring``'s key).
 
-    Reproduced when, at the thesis's scale, the mini-batch fit reaches the lower best
-    validation loss, as in both of the thesis's figures.
+    Reproduced when, at the thesis's scale, mini batch reaches the lower best validation
+    loss, as in both of the thesis's figures, for every seed against every seed
+    (:func:`batch_mode_verdict`). The figure draws seed 0's curves and the other seeds'
+    validation curves beside them.
     """
     makers = {"Figure 8.3": plots.figure_8_3, "Figure 8.4": plots.figure_8_4}
     rows, figures = [], []
-    for base, (full, mini) in pairs.items():
+    for base, (fulls, minis) in pairs.items():
+        fulls = [fulls] if isinstance(fulls, FitHistory) else list(fulls)
+        minis = [minis] if isinstance(minis, FitHistory) else list(minis)
+        full, mini = fulls[0], minis[0]
         key = wiring_key(base, wiring)
         thesis = item(key).thesis_values
         rows.append(
@@ -320,30 +374,36 @@ def save_batch_modes(
                 "thesis full best": thesis["full_batch_best"],
                 "kit mini best": (round(mini.best_validation_loss, 3), mini.best_iteration),
                 "thesis mini best": thesis["mini_batch_best"],
+                "kit full, mini best over seeds (mean)": (
+                    round(float(_bests(fulls).mean()), 3),
+                    round(float(_bests(minis).mean()), 3),
+                ),
             }
         )
-        winner = "mini" if mini.best_validation_loss < full.best_validation_loss else "full"
+        ordering, holds = batch_mode_verdict(fulls, minis)
         numbers = (
-            f"full {full.best_validation_loss:.3f} at iteration {full.best_iteration}, mini "
-            f"{mini.best_validation_loss:.3f} at {mini.best_iteration} (thesis full "
+            f"seed 0: full {full.best_validation_loss:.3f} at iteration {full.best_iteration}, "
+            f"mini {mini.best_validation_loss:.3f} at {mini.best_iteration} (thesis full "
             f"{thesis['full_batch_best'][0]} at {thesis['full_batch_best'][1]}, mini "
             f"{thesis['mini_batch_best'][0]} at {thesis['mini_batch_best'][1]})"
         )
         if scaled_down is not None:
             verdict = (
-                f"{_prefix(scaled_down, f'{full.iterations_done} iterations')}{numbers}; the "
-                "thesis's comparison needs budget='thesis'."
+                f"{_prefix(scaled_down, f'{full.iterations_done} iterations')}{ordering}; "
+                f"{numbers}; the thesis's comparison needs budget='thesis'."
             )
         else:
             verdict = (
-                f"{winner} batch reached the lower validation loss, "
-                f"{'as' if winner == 'mini' else 'unlike'} the thesis (mini lower): {numbers}."
+                f"{ordering} ({'as' if holds else 'unlike'} the thesis: mini lower); {numbers}."
             )
-        fig = _mark_wiring(makers[base](full, mini), wiring)
-        status = "reproduced" if scaled_down is None and winner == "mini" else "differs"
+        fig = _mark_wiring(makers[base](full, mini, fulls[1:], minis[1:]), wiring)
+        status = "reproduced" if scaled_down is None and holds else "differs"
         values = {
             "full_best": [full.best_validation_loss, full.best_iteration],
             "mini_best": [mini.best_validation_loss, mini.best_iteration],
+            "full_best_per_seed": _bests(fulls).tolist(),
+            "mini_best_per_seed": _bests(minis).tolist(),
+            "claim mini_lower_beyond_spread": "holds" if holds else "does not hold",
         }
         artefacts.save_figure(key, fig, results, status=status, verdict=verdict, values=values)
         figures.append(fig)
@@ -509,10 +569,7 @@ def save_run_items(
     made[wiring_key("Table 8.3", wiring)], made[wiring_key("Figure 8.2", wiring)] = save_sweep(
         sweep, results, scaled_down, wiring
     )
-    pairs = {
-        "Figure 8.3": (run.histories[1], run.side_histories["other_batch_mode_2"]),
-        "Figure 8.4": (run.side_histories["other_batch_mode_3"], run.histories[2]),
-    }
+    pairs = batch_mode_histories(run)
     _, figures = save_batch_modes(pairs, results, scaled_down, wiring)
     made.update({wiring_key(k, wiring): f for k, f in zip(pairs, figures)})
     made[wiring_key("Table 8.4", wiring)], made[wiring_key("Figure 8.5", wiring)] = save_rewards(

@@ -175,24 +175,36 @@ def figure_8_2(histories: Mapping[tuple[float, bool], Any]) -> Figure:
     return fig
 
 
-def figure_full_vs_mini(full: Any, mini: Any, title: str) -> Figure:
-    """Figures 8.3 and 8.4: the same fit with full-batch (left) and mini-batch (right) RMSprop."""
+def figure_full_vs_mini(
+    full: Any, mini: Any, title: str, full_seeds: Sequence[Any] = (), mini_seeds: Sequence[Any] = ()
+) -> Figure:
+    """Figures 8.3 and 8.4: the same fit with full-batch (left) and mini-batch (right) RMSprop;
+    the validation curves of further fit seeds (``*_seeds``) in grey beside seed 0's."""
     fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.2), sharey=True)
-    plot_learning_curves(full, a, title="full batch")
-    plot_learning_curves(mini, b, title="mini batch")
+    for ax, first, others, kind in ((a, full, full_seeds, "full"), (b, mini, mini_seeds, "mini")):
+        for n, other in enumerate(others):
+            label = f"validation loss, {len(others)} other seed(s)" if n == 0 else None
+            ax.plot(other.validation_loss, color="0.6", lw=0.8, alpha=0.8, label=label)
+        plot_learning_curves(first, ax, title=f"{kind} batch" + (", seed 0" if others else ""))
     fig.suptitle(title)
     fig.tight_layout()
     return fig
 
 
-def figure_8_3(full: Any, mini: Any) -> Figure:
+def figure_8_3(
+    full: Any, mini: Any, full_seeds: Sequence[Any] = (), mini_seeds: Sequence[Any] = ()
+) -> Figure:
     """Figure 8.3: η = 2.5e-5, 400 iterations between target updates, after episode 2."""
-    return figure_full_vs_mini(full, mini, "Figure 8.3: η = 2.5e-5, target every 400, episode 2")
+    title = "Figure 8.3: η = 2.5e-5, target every 400, episode 2"
+    return figure_full_vs_mini(full, mini, title, full_seeds, mini_seeds)
 
 
-def figure_8_4(full: Any, mini: Any) -> Figure:
+def figure_8_4(
+    full: Any, mini: Any, full_seeds: Sequence[Any] = (), mini_seeds: Sequence[Any] = ()
+) -> Figure:
     """Figure 8.4: the same after episode 3."""
-    return figure_full_vs_mini(full, mini, "Figure 8.4: η = 2.5e-5, target every 400, episode 3")
+    title = "Figure 8.4: η = 2.5e-5, target every 400, episode 3"
+    return figure_full_vs_mini(full, mini, title, full_seeds, mini_seeds)
 
 
 def figure_8_5(
