@@ -24,6 +24,7 @@ from matplotlib.figure import Figure
 
 from environment.race.env import PixelRaceEnv
 from thesis_lib.common.flat_params import vector_to_model
+from thesis_lib.course.answers import as_numbers, call_answer
 from thesis_lib.data.images import training_images
 from thesis_lib.experiments.budgets import CNN_EVOLUTION, knobs
 from thesis_lib.experiments.chapter7_cnn import THESIS_MUTATION_PROBABILITIES, run_mutation_sweep
@@ -204,12 +205,12 @@ def race_loop_failures(fn: Callable[..., float]) -> tuple[list[str], int]:
         )
         label = f"{name} on {track}, {steps} steps"
         expected = kit_race_fitness(genes, cnn, track, steps)
-        try:
-            got = fn(genes.copy(), env, features, steps)
-            got = float(np.asarray(got, dtype=np.float64).reshape(()))
-        except Exception as exc:  # noqa: BLE001 -- a student's bug is reported, not raised
-            failures.append(f"{label}: {type(exc).__name__}: {exc}")
+        answer, error = call_answer(fn, genes.copy(), env, features, steps)
+        numbers = as_numbers(answer) if error is None else None
+        if numbers is None or numbers.size != 1:
+            failures.append(f"{label}: {error or f'expected one number, got {answer!r}'}")
             continue
+        got = float(numbers.reshape(()))
         if not np.isclose(got, expected, rtol=1e-5, atol=1e-3):
             failures.append(f"{label}: the kit's J = {expected:.4f}, yours {got:.4f}")
     return failures, len(cases)
@@ -243,10 +244,9 @@ def evaluations_failures(fn: Callable[..., int | None]) -> tuple[list[str], int]
     for evaluations, best, target in cases:
         expected = evaluations_to_pass(evaluations, best, target)
         label = f"evaluations {evaluations}, best so far {best}, target {target}"
-        try:
-            got = fn(list(evaluations), list(best), target)
-        except Exception as exc:  # noqa: BLE001 -- a student's bug is reported, not raised
-            failures.append(f"{label}: {type(exc).__name__}: {exc}")
+        got, error = call_answer(fn, list(evaluations), list(best), target)
+        if error is not None:
+            failures.append(f"{label}: {error}")
             continue
         if not _same_count(got, expected):
             failures.append(f"{label}: expected {expected}, got {got!r}")

@@ -32,6 +32,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, NullFormatter
 
 from environment.robot.robot import ACTION_NAMES
+from thesis_lib.course.answers import as_numbers, call_answer
 from thesis_lib.data.episodes import Episode, ExperienceSet, Transitions
 from thesis_lib.networks import QNetwork, preprocess_frames
 from thesis_lib.rcnfq.fit import FittedQ, make_optimizer, pattern_set
@@ -142,14 +143,13 @@ def fitted_q_loop_failures(fn: Callable[..., Any]) -> tuple[list[str], int]:
     for case in LOOP_CASES:
         label = f"{case.n_tuples} tuples, α_freq = {case.target_update_every}"
         expected = np.asarray(kit_loop_losses(case))
-        try:
-            answer = loop_case_losses(fn, case)
-            got = None if answer is None else np.array([float(v) for v in answer])
-        except Exception as exc:  # noqa: BLE001 -- a student's bug is reported, not raised
-            failures.append(f"{label}: raised {type(exc).__name__}: {exc}")
+        answer, error = call_answer(loop_case_losses, fn, case)
+        if error is not None:
+            failures.append(f"{label}: {error}")
             continue
+        got = as_numbers(answer)
         if got is None or got.shape != expected.shape:
-            shown = "None (does it end with `return losses`?)" if got is None else len(got)
+            shown = "None (does it end with `return losses`?)" if got is None else got.size
             failures.append(f"{label}: expected {len(expected)} losses, got {shown}")
             continue
         wrong = np.flatnonzero(~np.isclose(got, expected, rtol=1e-5, atol=1e-8))
