@@ -44,6 +44,9 @@ def test_every_notebook_runs_at_the_quick_budget_and_its_report_lists_every_item
     assert meta["budget"] == "quick" and set(meta["notebooks"]) == {r.notebook for r in runs}
     assert meta["cpu"]["torch_dispatch"] and meta["cpu_model"]
     assert set(meta["skipped"]) == {p.name for p in discover()} - set(runnable)
+    (sitting,) = meta["sittings"]
+    assert sitting["outcome"] == "finished"
+    assert [n["name"] for n in sitting["notebooks"]] == runnable
     _report_lists_every_thesis_item_as_produced_with_real_figures(results_dir, runnable)
     for run in runs:
         strays = stray_results(nbformat.read(results_dir / run.notebook, as_version=4))
@@ -90,6 +93,32 @@ def test_failing_cell_stops_the_run_with_its_error_and_keeps_partial_output(tmp_
         for o in c.get("outputs", [])
     )
     assert "before quick 3" in printed  # parameters were injected, earlier cells kept
+
+
+def test_each_sitting_of_a_run_is_recorded_with_its_notebooks(tmp_path):
+    """A failed sitting and the one that resumes the run are both in run_metadata.json,
+    and the notebooks' wall times add up across them (thesis_lib.kit.sittings)."""
+    first = _notebook(tmp_path / "08_fine.ipynb", "print('fine')")
+    flaky = _notebook(
+        tmp_path / "09_flaky.ipynb",
+        "import pathlib\nif not pathlib.Path(results_dir, 'go').exists(): raise SystemExit(3)",
+    )
+    with pytest.raises(NotebookFailed):
+        run_notebooks("quick", 0, tmp_path, [first, flaky], timeout_s=120, write_summary=False)
+    (tmp_path / "quick" / "go").touch()
+    run_notebooks("quick", 0, tmp_path, [flaky], timeout_s=120, write_summary=False)
+    meta = json.loads((tmp_path / "quick" / "run_metadata.json").read_text())
+    failed, resumed = meta["sittings"]
+    assert (failed["outcome"], resumed["outcome"]) == ("failed", "finished")
+    assert [(n["name"], n["outcome"]) for n in failed["notebooks"]] == [
+        ("08_fine.ipynb", "finished"),
+        ("09_flaky.ipynb", "failed"),
+    ]
+    assert failed["commit"] == resumed["commit"] == meta["commit"]
+    times = meta["wall_time_per_notebook"]
+    assert times["09_flaky.ipynb"] == pytest.approx(
+        failed["notebooks"][1]["seconds"] + resumed["notebooks"][0]["seconds"], abs=0.2
+    )
 
 
 @pytest.mark.long_running(seconds=21)

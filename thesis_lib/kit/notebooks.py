@@ -29,6 +29,7 @@ from thesis_lib.common.cpu import cpu_description, cpu_model
 from thesis_lib.experiments.budgets import BUDGET_NAMES
 from thesis_lib.kit.executed import settle_notebook_file
 from thesis_lib.kit.report import write_report
+from thesis_lib.kit.sittings import Sitting, read_sittings, wall_time_per_notebook
 from thesis_lib.paths import KIT_ROOT, NOTEBOOKS_DIR, RESULTS_ROOT
 from thesis_lib.results.registry import items_for
 
@@ -224,7 +225,9 @@ def run_notebooks(
     """Execute every notebook (or the given ones) in order, printing a line each.
 
     Writes ``run_metadata.json`` beside the outputs with the budget, seed,
-    machine and wall time per notebook, and at the end (also after a failure)
+    machine and wall time per notebook, and the sittings of the run so far
+    (:mod:`thesis_lib.kit.sittings`: a thesis-budget run that stops resumes from its
+    checkpoints in the next sitting, and each sitting's commit, CPU and time are kept), and at the end (also after a failure)
     ``REPORT.md`` and ``REPORT.html`` (see :mod:`thesis_lib.kit.report`).
     """
     if budget not in BUDGET_NAMES:
@@ -237,23 +240,33 @@ def run_notebooks(
     runs: list[NotebookRun] = []
     total = len(notebooks)
     try:
-        for index, notebook in enumerate(notebooks, start=1):
-            reason = missing_requirement(notebook)
-            if reason:
-                print(f"[{index}/{total}] {notebook.name} not run: {reason}", flush=True)
-                _write_metadata(results_dir, budget, seed, runs, {notebook.name: reason})
-                continue
-            print(
-                f"[{index}/{total}] {notebook.name} (budget={budget}, seed={seed}) ...", flush=True
-            )
-            run = run_notebook(
-                notebook, budget, seed, results_dir, timeout_s, log_output, scheduler
-            )
-            runs.append(run)
-            print(f"[{index}/{total}] {notebook.name} done in {run.seconds:.1f} s", flush=True)
-            _write_metadata(results_dir, budget, seed, runs, {})
+        with Sitting(results_dir, kit_commit()) as sitting:
+            for index, notebook in enumerate(notebooks, start=1):
+                reason = missing_requirement(notebook)
+                if reason:
+                    print(f"[{index}/{total}] {notebook.name} not run: {reason}", flush=True)
+                    _write_metadata(results_dir, budget, seed, runs, {notebook.name: reason})
+                    continue
+                print(
+                    f"[{index}/{total}] {notebook.name} (budget={budget}, seed={seed}) ...",
+                    flush=True,
+                )
+                sitting.notebook_started(notebook.name)
+                started = time.perf_counter()
+                try:
+                    run = run_notebook(
+                        notebook, budget, seed, results_dir, timeout_s, log_output, scheduler
+                    )
+                except NotebookFailed:
+                    sitting.notebook_ended(notebook.name, time.perf_counter() - started, "failed")
+                    raise
+                sitting.notebook_ended(notebook.name, run.seconds)
+                runs.append(run)
+                print(f"[{index}/{total}] {notebook.name} done in {run.seconds:.1f} s", flush=True)
+                _write_metadata(results_dir, budget, seed, runs, {})
     finally:
         # Also after a failure: the report then lists what the run did not produce.
+        _write_metadata(results_dir, budget, seed, [], {})
         if write_summary:
             _report(results_dir)
     print(f"Results for budget '{budget}' are in {results_dir}", flush=True)
@@ -291,6 +304,7 @@ def _write_metadata(
     for r in runs:
         not_run.pop(r.notebook, None)
     commit = kit_commit()
+    sittings = read_sittings(results_dir)
     previous.update(
         {
             r.notebook: {
@@ -312,6 +326,8 @@ def _write_metadata(
         "cpu": cpu_description(),
         "notebooks": previous,
         "skipped": not_run,
+        "sittings": sittings,
+        "wall_time_per_notebook": wall_time_per_notebook(sittings),
     }
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
 
