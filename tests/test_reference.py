@@ -97,6 +97,39 @@ def test_the_reference_is_small_and_was_made_from_a_commit_of_this_history():
     assert ancestor.returncode == 0, f"the reference's commit {commit} is not an ancestor of HEAD"
 
 
+ABSOLUTE_PATH = re.compile(r"(?<![\w.~-])/(?:work|tmp|root|home|Users|var|mnt)/[\w.-]+")
+"""A path of the machine that made a run (its run folder, its clone of the kit)."""
+
+PATHS_IN_THE_REFERENCE = {
+    "00_environments.html",
+    "01_cnn_compressor_evolution.html",
+    "02_rnn_controller_evolution.html",
+    "03_rcnfq.html",
+    "rnn_best_controller.json",
+}
+"""Files of today's reference (commit 509b4eb, made before make_reference rewrote paths) that
+still name the making machine's folders; the regenerated reference (issue 29) has none, and
+this set must then be emptied."""
+
+
+def _absolute_paths(folder):
+    found = {}
+    for path in sorted(folder.iterdir()):
+        if path.suffix in (".html", ".json", ".md", ".csv"):
+            hits = ABSOLUTE_PATH.findall(path.read_text())
+            if hits:
+                found[path.name] = sorted(set(hits))[:3]
+    return found
+
+
+def test_the_reference_names_no_folder_of_the_machine_that_made_it():
+    leaks = _absolute_paths(REFERENCE_DIR)
+    assert set(leaks) == PATHS_IN_THE_REFERENCE, (
+        f"absolute paths in the reference: {leaks}; files known to have them: "
+        f"{sorted(PATHS_IN_THE_REFERENCE)} (empty the set when the reference is regenerated)"
+    )
+
+
 def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(tmp_path):
     run = tmp_path / "results" / "thesis"
     fig, ax = plt.subplots()
@@ -121,7 +154,8 @@ def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(
     cell = nbformat.v4.new_code_cell("print('hi')")
     cell.outputs = [nbformat.v4.new_output("stream", name="stderr", text="gen 1\rgen 9\n")]
     gif = nbformat.v4.new_output("display_data", data={"image/gif": "R0lGODlh", "text/plain": "x"})
-    notebook.cells = [nbformat.v4.new_markdown_cell("# Title"), cell]
+    params = nbformat.v4.new_code_cell(f'results_dir = "{run}"')
+    notebook.cells = [nbformat.v4.new_markdown_cell("# Title"), cell, params]
     notebook.cells[1].outputs.append(gif)
     nbformat.write(notebook, run / "01_x.ipynb")
     (run / "run_metadata.json").write_text(
@@ -133,8 +167,13 @@ def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(
             }
         )
     )
+    (run / "rnn_best_controller.json").write_text(json.dumps({"cnn": str(run / "best_cnn.pt")}))
     out = tmp_path / "reference"
     files = {p.name for p in make_reference(run, out, note="made in a test")}
+    assert json.loads((out / "rnn_best_controller.json").read_text()) == {
+        "cnn": "results/thesis/best_cnn.pt"
+    }
+    assert not _absolute_paths(out), "the machine's paths are named relative to the kit"
     assert {"figure_7_2.png", "figure_7_2.json", "table_7_1.csv", "best_cnn.npy"} <= files
     assert {"REPORT.md", "REPORT.html", "rcnfq_fit_histories.csv", "run_metadata.json"} <= files
     assert "best_cnn.pt" not in files and not (out / "checkpoints").exists()

@@ -15,7 +15,7 @@ from typing import Any
 from thesis_lib.kit.compare import read_metadata
 from thesis_lib.kit.pages import notebook_page
 from thesis_lib.kit.report import write_report
-from thesis_lib.paths import REFERENCE_DIR
+from thesis_lib.paths import KIT_ROOT, REFERENCE_DIR
 
 KEPT_SUFFIXES = (".png", ".csv", ".md", ".json", ".ipynb", ".gif", ".npy")
 """The top-level files of a run folder a reference keeps: figures, tables, sidecars,
@@ -72,6 +72,28 @@ def _episode_summaries(folder: Path) -> list[dict[str, Any]]:
     return rows
 
 
+TEXT_SUFFIXES = (".html", ".json", ".md", ".csv")
+"""The reference's text files, in which :func:`_paths_relative_to_the_kit` rewrites paths."""
+
+
+def _paths_relative_to_the_kit(out: Path, run_dir: Path) -> None:
+    """Rewrite the making machine's absolute paths in the reference's text files: the run
+    folder becomes ``results/thesis`` (where ``make reproduce BUDGET=thesis`` puts it) and
+    the kit's own folder ``.``, so the pages' injected parameters and the sidecars' paths
+    (the CNN a controller was evolved with, say) name no folder of the machine that made
+    the reference."""
+    replacements = [(str(run_dir), "results/thesis"), (str(KIT_ROOT.resolve()), ".")]
+    replacements.sort(key=lambda pair: -len(pair[0]))  # the longer, more specific path first
+    for path in out.iterdir():
+        if path.suffix not in TEXT_SUFFIXES:
+            continue
+        text = original = path.read_text()
+        for absolute, relative in replacements:
+            text = text.replace(absolute, relative)
+        if text != original:
+            path.write_text(text)
+
+
 def make_reference(
     run_dir: str | Path, out_dir: str | Path = REFERENCE_DIR, note: str = ""
 ) -> list[Path]:
@@ -118,6 +140,7 @@ def make_reference(
         ):
             if rows:
                 pd.DataFrame(rows).to_csv(out / name, index=False)
+    _paths_relative_to_the_kit(out, run_dir)
     for run in meta.get("notebooks", {}).values():
         run["output"] = f"{Path(run['output']).stem}.html"
     meta["reference"] = {"note": note, "left_out": list(LEFT_OUT)}
