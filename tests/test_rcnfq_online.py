@@ -164,6 +164,11 @@ def test_the_committed_sample_loads_and_says_how_it_was_made():
     assert [e.n_steps for e in data] == [250] * 4
     assert np.isnan(data.episodes[0].q_predicted).all()
     assert (~np.isnan(data.episodes[3].q_predicted)).mean() > 0.6  # ε = 0.2
+    # Table 8.5's statistic: Q of the action taken on every step once the network runs
+    assert np.isnan(data.episodes[0].q_taken).all()
+    assert not any(np.isnan(e.q_taken).any() for e in data.episodes[1:])
+    greedy = ~np.isnan(data.episodes[3].q_predicted)
+    assert np.array_equal(data.episodes[3].q_taken[greedy], data.episodes[3].q_predicted[greedy])
 
 
 def test_a_dead_robot_is_reported_within_seconds_and_leaves_no_process():
