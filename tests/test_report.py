@@ -175,3 +175,63 @@ def test_measured_tolerances_hold_a_rerun_to_the_spread_of_seeds_and_dispatch_le
     assert _matches(run, ref)["Figure 7.4"].label == "bit-identical"
     with pytest.raises(ValueError, match="at least 2 finished runs of one budget"):
         compare.measure_tolerances([runs[0], _run(tmp_path / "t", budget="thesis")])
+
+
+def test_every_item_states_its_tolerance_in_the_report(tmp_path, monkeypatch):
+    """Issue 29: the report says, per item, how a rerun's numbers are held to the reference's:
+    the item's own seed spread, the budget's measured table (and how it was measured), "must
+    be identical" when none was measured, or by its file when it has no numbers."""
+    runs = [_run(tmp_path / f"seed{k}", seed=k) for k in (1, 2)]
+    for folder, best in zip(runs, (240.0, 250.0)):
+        _figure_7_4(folder, best)
+    table = compare.measure_tolerances(runs)
+    monkeypatch.setattr(compare, "TOLERANCE_DIR", tmp_path / "tolerances")
+    (tmp_path / "tolerances").mkdir()
+    (tmp_path / "tolerances" / "thesis.json").write_text(json.dumps(table))
+    ref, run = _run(tmp_path / "ref"), _run(tmp_path / "run")
+    for folder in (ref, run):
+        _figure_7_2(folder, 0.958)
+        _figure_7_4(folder, 244.0)
+        _table_4_1(folder, 1)
+    fig, _ = plt.subplots()
+    save_figure("Figure 7.3", fig, ref, status="reproduced", verdict="v", values={"mean": 0.5})
+    plt.close(fig)
+    md_path, html_path, items = write_report(run, reference_dir=ref)
+    rules = {i.item.key: i.tolerance for i in items}
+    assert rules["Figure 7.2"].startswith("best_fitness, seed_mean_best within 2 x seed_sd")
+    assert rules["Figure 7.4"].startswith("best ±20; identical: best_configuration, driver, seeds")
+    assert "2 x the range of each number over 2 thesis-budget runs" in rules["Figure 7.4"]
+    assert rules["Figure 7.3"] == (
+        "none measured for the thesis budget: every number must be identical"
+    )
+    assert rules["Table 4.1"].startswith("no numbers: compared by its file")
+    _, comparison_row = (
+        line for line in md_path.read_text().splitlines() if line.startswith("| Figure 7.4 | ")
+    )
+    assert comparison_row.endswith(f"| {rules['Figure 7.4']} |")
+    assert "<th>tolerance</th>" in html_path.read_text()
+    assert "Tolerance: best ±20" in md_path.read_text()
+
+
+def test_the_report_lists_the_sittings_of_a_run_that_resumed(tmp_path):
+    run = _run(tmp_path / "run")
+    meta = json.loads((run / "run_metadata.json").read_text())
+    sitting = {
+        "commit": "1de76ec9",
+        "started": "2026-12-17T10:06:12+00:00",
+        "seconds": 7200.0,
+        "outcome": "interrupted",
+        "cpu_model": "AMD EPYC",
+        "cpu": {"torch_dispatch": "AVX2"},
+        "notebooks": [{"name": "03_rcnfq.ipynb"}],
+    }
+    meta["sittings"] = [sitting, {**sitting, "outcome": "finished", "seconds": 3600.0}]
+    meta["wall_time_per_notebook"] = {"03_rcnfq.ipynb": 10800.0}
+    (run / "run_metadata.json").write_text(json.dumps(meta))
+    md_path, html_path, _ = write_report(run, reference_dir=None)
+    text = md_path.read_text()
+    assert "- sitting 1: 2026-12-17T10:06:12+00:00, 120 min, interrupted, commit 1de76ec9" in text
+    assert "AMD EPYC at AVX2, notebooks 03" in text
+    assert "- sitting 2: 2026-12-17T10:06:12+00:00, 60 min, finished" in text
+    assert "wall time across the sittings: 03_rcnfq.ipynb 180 min" in text
+    assert "sitting 2:" in html_path.read_text()

@@ -307,6 +307,43 @@ def measure_tolerances(run_dirs: list[str | Path], note: str = "") -> dict[str, 
     return {"budget": metas[0]["budget"], "how": how, "note": note, "runs": runs, "items": items}
 
 
+def _widths(widths: list[float]) -> str:
+    low, high = min(widths), max(widths)
+    return f"±{high:.3g}" if len(widths) == 1 or low == high else f"±{low:.3g} to ±{high:.3g}"
+
+
+def tolerance_rule(
+    entry: Item, measured: dict[str, Any] | None, values: dict[str, Any] | None
+) -> str:
+    """In words, how a rerun's numbers of ``entry`` are held to a reference's: the item's own
+    spread (:data:`TOLERANCES`), the measured table of the budget (``measured``, with how it
+    was measured), or, with neither, "identical"; an item without numbers (``values``) is
+    compared by its file. Each report lists it per item."""
+    fixed = TOLERANCES.get(entry.key)
+    if fixed is not None:
+        return (
+            f"{', '.join(fixed.keys)} within {fixed.times:g} x {fixed.spread} ({fixed.source}); "
+            "every other number identical"
+        )
+    if not values:
+        return "no numbers: compared by its file (CSV bytes, PNG pixels)"
+    table = (measured or {}).get("items", {}).get(entry.key)
+    if not table:
+        budget = (measured or {}).get("budget", "this")
+        return f"none measured for the {budget} budget: every number must be identical"
+    spread = [f"{n} {_widths(r['width'])}" for n, r in table.items() if any(r.get("width", []))]
+    exact = [
+        n for n, r in table.items() if r.get("exact") or ("width" in r and not any(r["width"]))
+    ]
+    varies = [n for n, r in table.items() if "varies" in r]
+    parts = [", ".join(spread)] if spread else []
+    if exact:
+        parts.append(f"identical: {', '.join(exact)}")
+    if varies:
+        parts.append(f"may differ: {', '.join(varies)}")
+    return "; ".join(parts) + f" ({measured.get('how', 'measured')})"
+
+
 def read_tolerances(budget: str | None) -> dict[str, Any] | None:
     """The measured tolerance table of ``budget`` (``data/tolerances/<budget>.json``), if any."""
     path = TOLERANCE_DIR / f"{budget}.json"

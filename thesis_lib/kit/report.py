@@ -75,6 +75,8 @@ class ItemResult:
     values: dict[str, Any] | None = None
     reference_values: dict[str, Any] | None = None
     match: compare.Match | None = None
+    tolerance: str = ""
+    """How a rerun's numbers are held to the reference's (:func:`compare.tolerance_rule`)."""
 
     @property
     def produced(self) -> bool:
@@ -110,6 +112,8 @@ def collect(results_dir: Path, reference_dir: Path | None = None) -> list[ItemRe
             result.match = compare.compare(
                 entry, results_dir, run_meta, reference_dir, ref_meta, measured
             )
+            values = result.reference_values or result.values
+            result.tolerance = compare.tolerance_rule(entry, measured, values)
         results.append(result)
     return results
 
@@ -186,11 +190,11 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
         "",
         "## The thesis, the reference run and this run",
         "",
-        "| item | thesis | reference run | this run | this run vs the reference |",
-        "|---|---|---|---|---|",
+        "| item | thesis | reference run | this run | this run vs the reference | tolerance |",
+        "|---|---|---|---|---|---|",
     ]
     for r in results:
-        cells = " | ".join(_md_cell(c) for c in _columns(r))
+        cells = " | ".join(_md_cell(c) for c in (*_columns(r), r.tolerance or "—"))
         lines.append(f"| {r.item.key} | {cells} |")
     lines += ["", "## Run", ""]
     lines += [
@@ -209,6 +213,7 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
     for name, run in meta.get("notebooks", {}).items():
         note = f" ({run['note']})" if run.get("note") else ""
         lines.append(f"- `{name}`: {run['seconds']:.1f} s wall time{note}")
+    lines += [f"- {line}" for line in _sitting_lines(meta)]
     for r in results:
         lines += ["", f"## {r.item.key}. {r.item.caption}", ""]
         lines.append(f"*{STATUS_LABEL[r.status]}* — {r.verdict}")
@@ -216,6 +221,8 @@ def _markdown(results: list[ItemResult], meta: dict[str, Any]) -> str:
             lines += ["", f"Thesis values: `{_thesis_values(r.item)}`"]
         _, ref, this, match = _columns(r)
         lines += ["", f"Reference run: {ref}. This run: {this}. Match: **{match}**."]
+        if r.tolerance:
+            lines += ["", f"Tolerance: {r.tolerance}."]
         lines.append("")
         if r.status == "not run":
             lines.append(f"**Not run.** {r.verdict}")
@@ -267,10 +274,10 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
     parts.append("</table><h2>The thesis, the reference run and this run</h2>")
     parts.append(
         "<table><tr><th>item</th><th>thesis</th><th>reference run</th><th>this run</th>"
-        "<th>this run vs the reference</th></tr>"
+        "<th>this run vs the reference</th><th>tolerance</th></tr>"
     )
     for r in results:
-        cells = "".join(f"<td>{esc(c)}</td>" for c in _columns(r))
+        cells = "".join(f"<td>{esc(c)}</td>" for c in (*_columns(r), r.tolerance or "—"))
         parts.append(f"<tr><td><a href='#{r.item.artefact}'>{esc(r.item.key)}</a></td>{cells}</tr>")
     parts.append("</table><h2>Run</h2><ul>")
     parts.append(
@@ -289,6 +296,7 @@ def _html(results: list[ItemResult], meta: dict[str, Any]) -> str:
     for name, run in meta.get("notebooks", {}).items():
         note = f" ({esc(run['note'])})" if run.get("note") else ""
         parts.append(f"<li><code>{esc(name)}</code>: {run['seconds']:.1f} s wall time{note}</li>")
+    parts += [f"<li>{esc(line)}</li>" for line in _sitting_lines(meta)]
     parts.append("</ul>")
     parts += [_html_item(r, prose) for r in results]
     parts.append("</body></html>")
@@ -313,6 +321,8 @@ def _html_item(r: ItemResult, prose: Callable[[str], str]) -> str:
     parts.append(
         f"<p>Reference run: {esc(ref)}. This run: {esc(this)}. Match: <b>{esc(match)}</b>.</p>"
     )
+    if r.tolerance:
+        parts.append(f"<p>Tolerance: {esc(r.tolerance)}.</p>")
     if r.status == "not run":
         parts.append(f"<p><b>Not run.</b> {esc(r.verdict)}</p>")
     elif r.status == "missing":
@@ -323,6 +333,26 @@ def _html_item(r: ItemResult, prose: Callable[[str], str]) -> str:
         data = base64.b64encode(r.files[0].read_bytes()).decode()
         parts.append(f"<img alt='{esc(r.item.key)}' src='data:image/png;base64,{data}'>")
     return "\n".join(parts)
+
+
+def _sitting_lines(meta: dict[str, Any]) -> list[str]:
+    """The run's sittings (:mod:`thesis_lib.kit.sittings`) and each notebook's wall time summed
+    over them, one line each, for the report's Run section."""
+    lines = []
+    for i, s in enumerate(meta.get("sittings") or [], start=1):
+        cpu = (s.get("cpu") or {}).get("torch_dispatch", "?")
+        names = ", ".join(n["name"].split("_")[0] for n in s.get("notebooks", [])) or "none"
+        lines.append(
+            f"sitting {i}: {s['started']}, {s['seconds'] / 60:.0f} min, {s.get('outcome')}, "
+            f"commit {str(s.get('commit'))[:12]}, {s.get('cpu_model')} at {cpu}, notebooks {names}"
+        )
+    totals = meta.get("wall_time_per_notebook") or {}
+    if len(meta.get("sittings") or []) > 1 and totals:
+        lines.append(
+            "wall time across the sittings: "
+            + ", ".join(f"{name} {seconds / 60:.0f} min" for name, seconds in totals.items())
+        )
+    return lines
 
 
 def _dispatch(meta: dict[str, Any]) -> str:
