@@ -1,8 +1,13 @@
 """The real notebooks execute end to end at the quick budget, through the same
 runner as ``make reproduce``; and the runner reports a failing cell."""
 
+import contextlib
 import json
 import os
+import signal
+import subprocess
+import sys
+import time
 
 import nbformat
 import pytest
@@ -17,6 +22,7 @@ from thesis_lib.kit.notebooks import (
     run_notebooks,
 )
 from thesis_lib.kit.pages import markdown_math, notebook_page
+from thesis_lib.kit.sittings import read_sittings
 
 
 @pytest.mark.long_running(seconds=594)
@@ -95,6 +101,7 @@ def test_failing_cell_stops_the_run_with_its_error_and_keeps_partial_output(tmp_
     assert "before quick 3" in printed  # parameters were injected, earlier cells kept
 
 
+@pytest.mark.long_running(seconds=30)
 def test_each_sitting_of_a_run_is_recorded_with_its_notebooks(tmp_path):
     """A failed sitting and the one that resumes the run are both in run_metadata.json,
     and the notebooks' wall times add up across them (thesis_lib.kit.sittings)."""
@@ -119,6 +126,55 @@ def test_each_sitting_of_a_run_is_recorded_with_its_notebooks(tmp_path):
     assert times["09_flaky.ipynb"] == pytest.approx(
         failed["notebooks"][1]["seconds"] + resumed["notebooks"][0]["seconds"], abs=0.2
     )
+
+
+def _descendants(pid: int) -> list[int]:
+    table = subprocess.run(["ps", "-eo", "pid=,ppid="], capture_output=True, text=True, check=True)
+    children: dict[int, list[int]] = {}
+    for line in table.stdout.splitlines():
+        child, parent = map(int, line.split())
+        children.setdefault(parent, []).append(child)
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+@pytest.mark.long_running(seconds=40)
+def test_a_killed_sitting_is_recorded_as_interrupted_and_the_next_one_appended(tmp_path):
+    """A run killed mid-notebook (the machine switched off) leaves its sitting marked
+    "interrupted" with the notebook it was in; the sitting that resumes is added after it."""
+    slow = _notebook(tmp_path / "09_slow.ipynb", "import time\ntime.sleep(120)")
+    script = (
+        "import sys; from thesis_lib.kit.notebooks import run_notebooks; "
+        "run_notebooks('quick', 0, sys.argv[1], [sys.argv[2]], timeout_s=300, write_summary=False)"
+    )
+    sittings = tmp_path / "quick" / "sittings.json"
+    run = subprocess.Popen(
+        [sys.executable, "-c", script, str(tmp_path), str(slow)], start_new_session=True
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and "09_slow" not in (
+            sittings.read_text() if sittings.exists() else ""
+        ):
+            time.sleep(0.2)
+        time.sleep(3)  # papermill and its kernel are up
+    finally:
+        # as a switched-off machine would: the run, papermill and the kernel (each in its
+        # own process group) die at once
+        for pid in [run.pid, *_descendants(run.pid)]:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pid, signal.SIGKILL)
+        run.wait(10)
+    (killed,) = read_sittings(tmp_path / "quick")
+    assert killed["outcome"] == "interrupted" and killed["ended"] is None
+    assert [(n["name"], n["outcome"]) for n in killed["notebooks"]] == [("09_slow.ipynb", None)]
+    fine = _notebook(tmp_path / "08_fine.ipynb", "print('fine')")
+    run_notebooks("quick", 0, tmp_path, [fine], timeout_s=120, write_summary=False)
+    assert [s["outcome"] for s in read_sittings(tmp_path / "quick")] == ["interrupted", "finished"]
 
 
 @pytest.mark.long_running(seconds=21)
