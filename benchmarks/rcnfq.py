@@ -16,9 +16,12 @@ does not depend on the pixel values), with N = 4500 training tuples (90 % of one
 3. a mini-batch iteration (one epoch of α_samples = 128);
 4. the pattern set, trunk once per state (the kit) and once per action (2016);
 5. bf16 against fp32 on the best validation losses of a short fit;
-6. the estimated wall time of notebook 03 at ``budget="thesis"`` under the
-   Section 8.3.1 protocol, for 1 and 2 workers (fits on 1 thread each), from the
-   measured 1-thread iteration times and the notebook's schedule of fits.
+6. each matrix product of one 512-tuple chunk, timed alone on 1 thread, against the
+   square GEMM's rate (:func:`gemm_shapes`): where the GEMM time of an iteration goes;
+7. the estimated wall time of notebook 03 at ``budget="thesis"`` under the
+   Section 8.3.1 protocol, both Q-network wirings (the notebook runs the loop with Table
+   8.2's and then with the 2016 code's), for 1 and 2 workers (fits on 1 thread each), from
+   the measured 1-thread iteration times and the notebook's schedule of fits.
 
     PYTHONPATH=. python benchmarks/rcnfq.py [--threads 2] [--repeats 3]
 """
@@ -113,6 +116,37 @@ def one_iteration(
         agent._validation_loss(batch, targets)
 
     return run
+
+
+def gemm_shapes(chunk: int, repeats: int) -> list[tuple[str, float, float]]:
+    """The matrix products of one chunk of ``chunk`` tuples in a training iteration (forward
+    and backward of the GEMM trunk and the Dense 256 layer), each timed alone: (name,
+    seconds, FLOP). Their shapes are fixed by Table 8.1 (K = 64 or 256, N = 16 or 32 in the
+    convolutions), which is why they run below the square GEMM's rate."""
+    p1, w1 = torch.randn(chunk * 225, 64), torch.randn(16, 64)
+    p2, w2 = torch.randn(chunk * 36, 256), torch.randn(32, 256)
+    x, w3 = torch.randn(chunk, 1152), torch.randn(256, 1152)
+    dz1, dz2, dy = (
+        torch.randn(chunk * 225, 16),
+        torch.randn(chunk * 36, 32),
+        torch.randn(chunk, 256),
+    )
+    conv1, conv2, dense = (
+        2 * chunk * 225 * 64 * 16,
+        2 * chunk * 36 * 256 * 32,
+        2 * chunk * 1152 * 256,
+    )
+    products = [
+        ("conv 1 forward (B*225 x 64) @ (64 x 16)", lambda: p1 @ w1.t(), conv1),
+        ("conv 1 weight gradient", lambda: dz1.t() @ p1, conv1),
+        ("conv 2 forward (B*36 x 256) @ (256 x 32)", lambda: p2 @ w2.t(), conv2),
+        ("conv 2 weight gradient", lambda: dz2.t() @ p2, conv2),
+        ("conv 2 input gradient (B*36 x 32) @ (32 x 256)", lambda: dz2 @ w2, conv2),
+        ("Dense 256 forward (B x 1152) @ (1152 x 256)", lambda: x @ w3.t(), dense),
+        ("Dense 256 weight gradient", lambda: dy.t() @ x, dense),
+        ("Dense 256 input gradient", lambda: dy @ w3, dense),
+    ]
+    return [(name, timed(fn, repeats), flop) for name, fn, flop in products]
 
 
 def notebook_schedule(full_s: float, mini_s: float, workers: int) -> float:
@@ -250,11 +284,24 @@ def main() -> None:
         f"({full_1 / floor_1:.2f} x the floor), with the nn.Conv2d trunk {layers_1 * 1e3:.0f} ms "
         f"({layers_1 / floor_1:.2f} x); mini-batch {mini_1 * 1e3:.0f} ms"
     )
-    for workers in (1, 2):
-        fitting = notebook_schedule(full_1, mini_1, workers)
+    # where an iteration's GEMM time goes: each product of a 512-tuple chunk against the
+    # square GEMM's rate, on 1 thread (the fits' setting), measured in this run
+    shapes = gemm_shapes(512, args.repeats)
+    total = sum(seconds for _, seconds, _ in shapes)
+    print(f"the products of one 512-tuple chunk, 1 thread ({total * 1e3:.0f} ms in all):")
+    for name, seconds, product_flop in shapes:
+        rate = product_flop / seconds
         print(
-            f"notebook 03 at budget='thesis', {workers} worker(s): about "
-            f"{(fitting + episodes) / 60:.0f} min ({fitting / 60:.0f} min of fitting)"
+            f"  {name:48s} {seconds * 1e3:6.1f} ms  {rate / 1e9:5.1f} GFLOP/s "
+            f"({rate * floor_1 / flop:.0%} of the square GEMM's)"
+        )
+    # The notebook runs the loop twice: Table 8.2's wiring, then the 2016 code's
+    # (run_2016_wiring), each with the same plan of fits.
+    for workers in (1, 2):
+        fitting = 2 * notebook_schedule(full_1, mini_1, workers)
+        print(
+            f"notebook 03 at budget='thesis' (both wirings), {workers} worker(s): about "
+            f"{(fitting + 2 * episodes) / 60:.0f} min ({fitting / 60:.0f} min of fitting)"
         )
 
 
