@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
+from thesis_lib.kit.compare import read_tolerances
 from thesis_lib.kit.reference import make_reference
 from thesis_lib.paths import KIT_ROOT, REFERENCE_DIR
 from thesis_lib.results.artefacts import save_figure, save_table
@@ -202,3 +203,16 @@ def test_progress_bars_settle_to_what_a_terminal_shows():
     assert settled_progress("gen 1\rgen 2\rgen 3\ndone\n") == "gen 3\ndone\n"
     assert settled_progress("plain\ntext") == "plain\ntext"
     assert settled_progress("\rbar 50%\rbar 100%\r") == "bar 100%"
+
+
+def test_the_thesis_tolerance_table_covers_notebooks_00_and_01():
+    """data/tolerances/thesis.json (three thesis-scale runs of notebooks 00 and 01) holds a rule
+    for every item of those notebooks, measured at more than one seed and dispatch level."""
+    table = read_tolerances("thesis")
+    assert table is not None and table["budget"] == "thesis"
+    items = {e.key for e in REGISTRY.values() if e.notebook.startswith(("00_", "01_"))}
+    assert items <= set(table["items"]), sorted(items - set(table["items"]))
+    runs = table["runs"]
+    assert len({r["seed"] for r in runs}) >= 2 and len({r["torch_dispatch"] for r in runs}) >= 2
+    assert table["items"]["Figure 7.2"]["best_fitness"]["width"][0] > 0  # seeds differ
+    assert table["items"]["Table 7.1"]["total_parameters"]["width"] == [0.0]  # must be identical

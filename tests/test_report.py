@@ -85,7 +85,9 @@ def _matches(run, ref):
     return {i.item.key: i.match for i in items}
 
 
-def test_a_rerun_is_compared_with_the_reference_by_numbers_tolerance_or_file(tmp_path):
+def test_a_rerun_is_compared_with_the_reference_by_numbers_tolerance_or_file(tmp_path, monkeypatch):
+    # the items' own rules alone: no measured table (data/tolerances/thesis.json has one)
+    monkeypatch.setattr(compare, "TOLERANCE_DIR", tmp_path / "no_tolerances")
     ref, run = _run(tmp_path / "ref"), _run(tmp_path / "run")
     _figure_7_2(ref, 0.958)
     _table_4_1(ref, 1)

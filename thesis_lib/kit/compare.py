@@ -32,12 +32,17 @@ Tolerances come from a measured spread only, in two ways:
   identical; a label that changed with the seed (which configuration was best)
   may differ.
 
-Without a table for its budget, every number must be identical. The quick
-budget's table is not borrowed for the thesis budget: its relative spreads are
-far wider than a thesis-scale run's (Figure 7.4's best fitnesses vary by 8 % to
-340 % of their mean over the quick runs, 10 generations of 120-step races), so a
-borrowed tolerance could hardly fail. The thesis budget gets its table from
-several thesis-scale runs. Each item's
+Without a table for its budget, or for the item in it, every number must be
+identical. The quick budget's table is not borrowed for the thesis budget: its
+relative spreads are far wider than a thesis-scale run's (Figure 7.4's best
+fitnesses vary by 8 % to 340 % of their mean over the quick runs, 10 generations of
+120-step races), so a borrowed tolerance could hardly fail. The thesis budget's
+table (``data/tolerances/thesis.json``) covers notebooks 00 and 01, measured from
+three thesis-scale runs of them; a thesis-scale run of notebook 02 takes most of an
+hour and one of notebook 03 most of a day on 2 cores, so their items have no
+measured table and a rerun must match them exactly (or within the item's own seed
+spread, where it has one). :func:`tolerance_rule` says per item which rule applies,
+and every report lists it. Each item's
 verdict (its sidecar's ``status``, "reproduced" or "differs" from the thesis)
 is derived by the notebook from the run's own numbers, so :class:`Match` also
 says whether the two runs' verdicts agree.
