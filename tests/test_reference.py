@@ -81,7 +81,9 @@ def test_every_reference_figure_is_a_valid_picture_with_something_on_it():
 
 def test_the_reference_is_small_and_was_made_from_a_commit_of_this_history():
     size = sum(p.stat().st_size for p in REFERENCE_DIR.rglob("*") if p.is_file())
-    assert size <= 15e6, f"the reference is {size / 1e6:.1f} MB (at most 15 MB)"
+    # 20 MB is issue 29's limit for the reference with both wirings and notebook 04 (the one
+    # of 509b4eb, without them, is 14.6 MB).
+    assert size <= 20e6, f"the reference is {size / 1e6:.1f} MB (at most 20 MB)"
     commit = json.loads((REFERENCE_DIR / "run_metadata.json").read_text())["commit"]
     assert re.fullmatch(r"[0-9a-f]{40}", commit), f"not a clean commit: {commit!r}"
 
@@ -96,6 +98,23 @@ def test_the_reference_is_small_and_was_made_from_a_commit_of_this_history():
         pytest.skip("a shallow clone may not hold the reference's commit")
     ancestor = git("merge-base", "--is-ancestor", commit, "HEAD")
     assert ancestor.returncode == 0, f"the reference's commit {commit} is not an ancestor of HEAD"
+
+
+REFERENCE_COMMIT_IN_THE_TEXTS = re.compile(r"made (?:on [0-9-]+ )?from commit `([0-9a-f]{7,40})`")
+"""How the README and data/README.md name the commit the reference was made from."""
+
+
+def test_the_readmes_name_the_commit_the_reference_was_made_from():
+    """Stale texts fail here: a regenerated reference's commit must reach both READMEs."""
+    commit = json.loads((REFERENCE_DIR / "run_metadata.json").read_text())["commit"]
+    for readme in (KIT_ROOT / "README.md", KIT_ROOT / "data" / "README.md"):
+        named = REFERENCE_COMMIT_IN_THE_TEXTS.findall(readme.read_text())
+        assert named, f"{readme.name} does not say which commit the reference was made from"
+        for short in named:
+            assert commit.startswith(short), (
+                f"{readme.relative_to(KIT_ROOT)} says the reference was made from {short}, "
+                f"run_metadata.json says {commit[:7]}: update the text with the new numbers"
+            )
 
 
 ABSOLUTE_PATH = re.compile(r"(?<![\w.~-])/(?:work|tmp|root|home|Users|var|mnt)/[\w.-]+")
