@@ -1,6 +1,7 @@
 """The report lists every registry item, embeds what was produced and flags the rest."""
 
 import json
+import math
 
 import matplotlib
 
@@ -177,6 +178,37 @@ def test_measured_tolerances_hold_a_rerun_to_the_spread_of_seeds_and_dispatch_le
     assert _matches(run, ref)["Figure 7.4"].label == "bit-identical"
     with pytest.raises(ValueError, match="at least 2 finished runs of one budget"):
         compare.measure_tolerances([runs[0], _run(tmp_path / "t", budget="thesis")])
+
+
+def test_a_missing_number_is_held_to_a_missing_number(tmp_path, monkeypatch):
+    """NaN marks a value a run did not have (Figure 8.6's mean Q of an episode with no Q): NaN
+    matches NaN, but NaN against a number, or a number where every measured run had NaN, is
+    no match, however wide the tolerance."""
+
+    def figure(folder, q):
+        fig, _ = plt.subplots()
+        values = {"episode_mean_q": q}
+        save_figure("Figure 8.6", fig, folder, status="differs", verdict="v", values=values)
+        plt.close(fig)
+
+    runs = [_run(tmp_path / f"seed{k}", budget="quick", seed=k) for k in (1, 2)]
+    for folder, q in zip(runs, (-0.1, -0.6)):
+        figure(folder, [float("nan"), q, q])
+    table = compare.measure_tolerances(runs)
+    width = table["items"]["Figure 8.6"]["episode_mean_q"]["width"]
+    assert math.isnan(width[0]) and width[1:] == pytest.approx([1.0, 1.0])
+    monkeypatch.setattr(compare, "TOLERANCE_DIR", tmp_path / "tolerances")
+    (tmp_path / "tolerances").mkdir()
+    (tmp_path / "tolerances" / "quick.json").write_text(json.dumps(table))
+    ref, run = _run(tmp_path / "ref", budget="quick"), _run(tmp_path / "run", budget="quick")
+    figure(ref, [float("nan"), -0.3, -0.3])
+    figure(run, [float("nan"), -0.2, -0.3])
+    assert _matches(run, ref)["Figure 8.6"].label == "within tolerance"
+    figure(run, [-0.3, -0.3, -0.3])  # a number where every measured run had none
+    match = _matches(run, ref)["Figure 8.6"]
+    assert match.label == "differs" and "NaN against a number" in match.detail
+    figure(run, [float("nan"), float("nan"), -0.3])
+    assert _matches(run, ref)["Figure 8.6"].label == "differs"
 
 
 def test_every_item_states_its_tolerance_in_the_report(tmp_path, monkeypatch):

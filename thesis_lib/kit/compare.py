@@ -374,8 +374,13 @@ def _within_measured(
                 failures.append(f"{name} (another shape)")
                 continue
             for u, v, w in zip(x, y, rule["width"]):
-                gap = abs(float(u) - float(v))
-                if gap > w:
+                u, v = float(u), float(v)
+                if math.isnan(u) or math.isnan(v):  # no number (an episode with no Q, say)
+                    if not (math.isnan(u) and math.isnan(v)):
+                        failures.append(f"{name} (NaN against a number)")
+                    continue
+                gap = abs(u - v)
+                if not gap <= w:  # a NaN width: no run measured a number here
                     failures.append(f"{name} by {gap:.4g} > ±{w:.4g}")
                 elif w > 0 and gap / w > worst[0]:
                     worst = (gap / w, f"{name} by {gap:.4g} of ±{w:.4g}")
