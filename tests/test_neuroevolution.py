@@ -203,6 +203,14 @@ def test_figures_have_one_line_per_run():
     assert [len(ax.lines) for ax in fig.axes[:2]] == [7, 6]  # + thesis reference line
     grid = fitness_panels({f"({c})": frame for c in "abcd"})
     assert sum(ax.get_visible() for ax in grid.axes) == 4
+    # one run (notebook 04's Figure 7.4) is one panel, not half an empty grid, and a short
+    # run's axis counts whole generations
+    short = pd.DataFrame({"max": np.linspace(0, 1, 21), "mean": np.linspace(0, 0.5, 21)})
+    single = fitness_panels({"(a)": short})
+    assert len(single.axes) == 1 and single.get_size_inches()[0] == pytest.approx(5.2)
+    single.canvas.draw()
+    ticks = [t for t in single.axes[0].get_xticks() if 0 <= t <= 20]
+    assert len(ticks) >= 3 and all(float(t).is_integer() for t in ticks), ticks
     features = {0: np.random.default_rng(0).random((8, 3)), 5: np.eye(3).repeat(3, 0)[:8]}
     assert len(feature_scatter(features, labels=[0, 1] * 4).axes) == 2
     with pytest.raises(ValueError, match="lacks column"):

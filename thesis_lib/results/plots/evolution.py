@@ -21,6 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 
 def _check_frame(name: object, frame: pd.DataFrame, columns: Sequence[str]) -> None:
@@ -153,6 +154,7 @@ def fitness_panels(
     """
     if not panels:
         raise ValueError("fitness_panels needs at least one panel")
+    ncols = min(ncols, len(panels))  # one run (notebook 04's) gets one panel, not half a grid
     nrows = int(np.ceil(len(panels) / ncols))
     fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.4 * nrows), squeeze=False)
     for ax, (name, frame) in zip(axes.flat, panels.items()):
@@ -163,6 +165,9 @@ def fitness_panels(
             ax.axhline(reference[name], color="grey", ls="--", lw=1, label="thesis")
         ax.set_title(name, fontsize=10)
         ax.set_xlabel("generation")
+        ax.xaxis.set_major_locator(  # the default ticks, less generation 2.5
+            MaxNLocator(nbins="auto", steps=[1, 2, 2.5, 5, 10], integer=True)
+        )
         ax.set_ylabel("fitness")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
