@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import os
 
+import pytest
+
 if os.environ.get("PYTEST_XDIST_WORKER"):
     for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(variable, "1")
@@ -53,3 +55,35 @@ def pytest_collection_modifyitems(items) -> None:
         long.insert(1, long.pop())
     rest = [i for i in items if _seconds(i) == 0]
     items[:] = long + rest
+
+
+@pytest.fixture(scope="module")
+def textured_frames():
+    """192 frames with structure (smooth gradients plus noise), 64x64 as the CNN's floats
+    (``x / 255``): input for the compressor forwards' tests."""
+    import numpy as np  # here, not at the top: torch must not load before the thread count is set
+
+    from thesis_lib.networks import images_to_tensor
+
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:64, 0:64]
+    base = np.stack([(np.sin(xx / (3 + k % 7) + yy / (5 + k % 5)) + 1) * 100 for k in range(192)])
+    raw = np.clip(base + rng.normal(0, 20, base.shape), 0, 255).astype(np.uint8)
+    return images_to_tensor(raw)
+
+
+@pytest.fixture(scope="module")
+def biased_cnn():
+    """A seeded CNNCompressor whose biases are off zero, so that every path of a forward (the
+    final ReLU's zeros among them) is exercised."""
+    import torch
+
+    from thesis_lib.networks import CNNCompressor
+
+    torch.manual_seed(11)
+    model = CNNCompressor()
+    with torch.no_grad():
+        for p in model.parameters():
+            if p.dim() == 1:
+                p.uniform_(-0.1, 0.1)
+    return model

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from thesis_lib.common.flat_params import model_to_vector, vector_to_model
-from thesis_lib.networks import CNNCompressor, images_to_tensor
+from thesis_lib.networks import CNNCompressor
 from thesis_lib.neuroevolution.compressor_forward import (
     BLOCKS,
     N_PARAMETERS,
@@ -15,27 +15,6 @@ from thesis_lib.neuroevolution.compressor_forward import (
     population_features,
 )
 from thesis_lib.neuroevolution.policy_forward import network_features
-
-
-@pytest.fixture(scope="module")
-def frames():
-    """192 frames with structure (smooth gradients plus noise), as uint8 and as floats."""
-    rng = np.random.default_rng(3)
-    yy, xx = np.mgrid[0:64, 0:64]
-    base = np.stack([(np.sin(xx / (3 + k % 7) + yy / (5 + k % 5)) + 1) * 100 for k in range(192)])
-    raw = np.clip(base + rng.normal(0, 20, base.shape), 0, 255).astype(np.uint8)
-    return images_to_tensor(raw)
-
-
-@pytest.fixture(scope="module")
-def network():
-    torch.manual_seed(11)
-    model = CNNCompressor()
-    with torch.no_grad():  # biases off zero, so that every path of the forward is exercised
-        for p in model.parameters():
-            if p.dim() == 1:
-                p.uniform_(-0.1, 0.1)
-    return model
 
 
 def test_blocks_and_parameter_count_are_read_from_the_network():
@@ -49,13 +28,15 @@ def test_blocks_and_parameter_count_are_read_from_the_network():
 
 
 @pytest.mark.invariance
-def test_population_features_equal_each_network_and_nearly_the_policy_path(network, frames):
+def test_population_features_equal_each_network_and_nearly_the_policy_path(
+    biased_cnn, textured_frames
+):
     rng = np.random.default_rng(0)
     pop = rng.normal(0, 0.4, (12, N_PARAMETERS)).astype(np.float32)
-    pop[0] = model_to_vector(network)
+    pop[0] = model_to_vector(biased_cnn)
     pop[6:9] = pop[0:3]  # identical individuals
     pop[9:, :20] = pop[1, :20]  # shared first-layer filters
-    images = frames[:40]
+    images = textured_frames[:40]
     features = population_features(pop, images)
     assert features.shape == (12, 40, 3)
     for k in range(len(pop)):
@@ -70,11 +51,11 @@ def test_population_features_equal_each_network_and_nearly_the_policy_path(netwo
     assert torch.equal(population_features(pop, images, chunk_elements=50_000), features)
 
 
-def test_population_features_without_the_final_relu_can_be_negative(frames):
+def test_population_features_without_the_final_relu_can_be_negative(textured_frames):
     pop = np.random.default_rng(1).normal(0, 0.5, (4, N_PARAMETERS))
-    raw = population_features(pop, frames[:10], final_relu=False)
+    raw = population_features(pop, textured_frames[:10], final_relu=False)
     assert (raw < 0).any()
-    torch.testing.assert_close(raw.clamp_min(0), population_features(pop, frames[:10]))
+    torch.testing.assert_close(raw.clamp_min(0), population_features(pop, textured_frames[:10]))
 
 
 @pytest.mark.parametrize(

@@ -6,51 +6,30 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_lib.networks import CNNCompressor, images_to_tensor
+from thesis_lib.networks import CNNCompressor
 from thesis_lib.neuroevolution import policy_forward
 from thesis_lib.neuroevolution.compressor_forward import BLOCKS
 from thesis_lib.neuroevolution.policy_forward import FrozenCompressor, network_features
 
 
-@pytest.fixture(scope="module")
-def frames():
-    """192 frames with structure (smooth gradients plus noise), as floats."""
-    rng = np.random.default_rng(3)
-    yy, xx = np.mgrid[0:64, 0:64]
-    base = np.stack([(np.sin(xx / (3 + k % 7) + yy / (5 + k % 5)) + 1) * 100 for k in range(192)])
-    raw = np.clip(base + rng.normal(0, 20, base.shape), 0, 255).astype(np.uint8)
-    return images_to_tensor(raw)
-
-
-@pytest.fixture(scope="module")
-def network():
-    torch.manual_seed(11)
-    model = CNNCompressor()
-    with torch.no_grad():  # biases off zero, so that every path of the forward is exercised
-        for p in model.parameters():
-            if p.dim() == 1:
-                p.uniform_(-0.1, 0.1)
-    return model
-
-
-def test_network_features_equal_the_plain_module(network, frames):
+def test_network_features_equal_the_plain_module(biased_cnn, textured_frames):
     with torch.no_grad():
-        expected = network(frames)
+        expected = biased_cnn(textured_frames)
     assert (expected > 0).float().mean() > 0.2
-    got = network_features(network, frames)
+    got = network_features(biased_cnn, textured_frames)
     assert got.dtype == torch.float32 and got.shape == (192, 3)
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.invariance
 @pytest.mark.parametrize("batch", [1, 7, 64, 192])
-def test_network_features_are_bit_identical_whatever_the_batch(network, frames, batch):
-    frozen = FrozenCompressor.of(network)
-    reference = network_features(frozen, frames)
+def test_network_features_are_bit_identical_whatever_the_batch(biased_cnn, textured_frames, batch):
+    frozen = FrozenCompressor.of(biased_cnn)
+    reference = network_features(frozen, textured_frames)
     rng = np.random.default_rng(batch)
     for _ in range(3):
-        rows = torch.as_tensor(rng.permutation(len(frames))[:batch])
-        got = network_features(frozen, frames[rows])
+        rows = torch.as_tensor(rng.permutation(len(textured_frames))[:batch])
+        got = network_features(frozen, textured_frames[rows])
         assert torch.equal(got, reference[rows]), f"batch of {batch}: features changed"
 
 
@@ -74,20 +53,22 @@ def _numpy_features(model: CNNCompressor, images: np.ndarray) -> np.ndarray:
     return h.reshape(len(images), -1)
 
 
-def test_network_features_are_plain_float32_operations_in_a_fixed_order(network, frames):
+def test_network_features_are_plain_float32_operations_in_a_fixed_order(
+    biased_cnn, textured_frames
+):
     """numpy rounds each float32 operation exactly, as the compiled kernel must (no fused
     multiply-add, no reordering): then every CPU gives the same bits."""
-    expected = _numpy_features(network, frames[:24].numpy())
-    assert np.array_equal(network_features(network, frames[:24]).numpy(), expected)
+    expected = _numpy_features(biased_cnn, textured_frames[:24].numpy())
+    assert np.array_equal(network_features(biased_cnn, textured_frames[:24]).numpy(), expected)
 
 
-def test_network_features_refuse_another_module_and_bad_images(network, frames):
+def test_network_features_refuse_another_module_and_bad_images(biased_cnn, textured_frames):
     with pytest.raises(TypeError, match="expected a CNNCompressor"):
-        network_features(torch.nn.Linear(3, 3), frames[:2])
+        network_features(torch.nn.Linear(3, 3), textured_frames[:2])
     with pytest.raises(ValueError, match=r"\(n_images, 1, H, H\)"):
-        network_features(network, frames[:2, 0])
+        network_features(biased_cnn, textured_frames[:2, 0])
     with pytest.raises(ValueError, match="one feature map pixel"):
-        network_features(network, torch.zeros(2, 1, 40, 40))
+        network_features(biased_cnn, torch.zeros(2, 1, 40, 40))
 
 
 def test_warm_up_compiles_once_and_leaves_torch_s_generator_alone(monkeypatch):

@@ -50,6 +50,8 @@ def text_server():
 def test_handshake_and_every_sensor(text_server):
     with L.ScrClient(text_server.port) as client:
         fields = L.parse_message(client.identify())
+        # SCR's sensor sizes written out again, not read from the client's SENSOR_SIZES: this is
+        # the independent statement of the protocol that both the client and TORCS must meet.
         sizes = {
             "angle": 1,
             "curLapTime": 1,
