@@ -144,19 +144,25 @@ def bench_cnn(repeats: int, population_size: int = 100, generations: int = 30) -
     return {"generation_0": first, f"generation_{generations}": later}
 
 
+def _benchmark_cnn(cnn_path: str | None) -> tuple[CNNCompressor, str]:
+    """The compressor a race benchmark drives with, and what it is: an evolved one from
+    ``--cnn``, else a seeded random one."""
+    if cnn_path:
+        from thesis_lib.neuroevolution.compressor import load_compressor
+
+        return load_compressor(cnn_path), cnn_path
+    torch.manual_seed(0)
+    return CNNCompressor(), "a random CNN (pass --cnn for an evolved one)"
+
+
 def bench_rnn(
     repeats: int, steps: int = 50, cnn_path: str | None = None, population_size: int = 96
 ) -> dict[str, float]:
-    from thesis_lib.neuroevolution.compressor import load_compressor
     from thesis_lib.policy_search.controller import N_PARAMETERS as RNN_PARAMETERS
     from thesis_lib.policy_search.controller import PolicyEvaluationConfig, evaluate_population
     from thesis_lib.policy_search.remote import evaluate_controller_env
 
-    if cnn_path:
-        cnn, source = load_compressor(cnn_path), cnn_path
-    else:
-        torch.manual_seed(0)
-        cnn, source = CNNCompressor(), "a random CNN (pass --cnn for an evolved one)"
+    cnn, source = _benchmark_cnn(cnn_path)
     config = PolicyEvaluationConfig(episode_steps=steps)
     population = np.random.default_rng(0).uniform(-1.5, 1.5, (population_size, RNN_PARAMETERS))
 
@@ -201,15 +207,10 @@ def bench_dask(
     import signal
 
     from thesis_lib.common.dask import DaskEvaluator, busy_worker, connect
-    from thesis_lib.neuroevolution.compressor import load_compressor
     from thesis_lib.policy_search.controller import N_PARAMETERS as RNN_PARAMETERS
     from thesis_lib.policy_search.controller import BatchedPolicyEvaluator, PolicyEvaluationConfig
 
-    if cnn_path:
-        cnn, source = load_compressor(cnn_path), cnn_path
-    else:
-        torch.manual_seed(0)
-        cnn, source = CNNCompressor(), "a random CNN (pass --cnn for an evolved one)"
+    cnn, source = _benchmark_cnn(cnn_path)
     population = np.random.default_rng(0).uniform(-1.5, 1.5, (96, RNN_PARAMETERS))
     config = PolicyEvaluationConfig(episode_steps=steps)
     in_process = BatchedPolicyEvaluator(cnn, config.replace(threads=2))
@@ -258,7 +259,6 @@ def bench_memo(
 ) -> dict[str, float]:
     """Algorithm 2 runs with and without the fitness memo (thesis_lib.neuroevolution.ga):
     the rows raced, the wall time and whether the logbooks agree."""
-    from thesis_lib.neuroevolution.compressor import load_compressor
     from thesis_lib.neuroevolution.hyperparameters import NeuroevolutionHyperparameters
     from thesis_lib.policy_search.controller import (
         BatchedPolicyEvaluator,
@@ -266,11 +266,7 @@ def bench_memo(
         policy_search_neuroevolution,
     )
 
-    if cnn_path:
-        cnn, source = load_compressor(cnn_path), cnn_path
-    else:
-        torch.manual_seed(0)
-        cnn, source = CNNCompressor(), "a random CNN (pass --cnn for an evolved one)"
+    cnn, source = _benchmark_cnn(cnn_path)
     config = PolicyEvaluationConfig(episode_steps=steps)
     evaluator = BatchedPolicyEvaluator(cnn, config)
     print(
