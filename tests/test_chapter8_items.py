@@ -86,6 +86,7 @@ def test_table_8_5_and_figure_8_6_reproduce_when_their_claims_hold_on_the_kit_ru
     assert meta["values"]["last_episode_greedy_favourite"] == "left"
     assert "on the thesis's own numbers every one holds" in meta["verdict"]
     assert "thesis: 'left' on 99.5% of the greedy steps" in meta["verdict"]
+    assert "greedy shares are inferred from its counts" in meta["verdict"]  # why -0.5% occurs
     save_q_predictions(q_summary(favourite_share=0.6), tmp_path, None)
     assert status(tmp_path, "table_8_5") == "differs"
     assert status(tmp_path, "figure_8_6") == "reproduced"  # its own claims still hold

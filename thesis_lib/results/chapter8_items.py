@@ -477,6 +477,10 @@ def save_q_predictions(
     last = summary[summary["episode"] == summary["episode"].max()].set_index("action")
     shares = last["greedy_share"].astype(float)
     ending = " The predicted Q values live on the simulated robot's reward scale."
+    inferred = (
+        " The thesis's greedy shares are inferred from its counts and ε, as if the random"
+        " steps split evenly over the actions, so one can fall a little below 0."
+    )
     claims85 = table_8_5_claims(summary)
     table = table_8_5(summary)
     artefacts.save_table(
@@ -484,7 +488,10 @@ def save_q_predictions(
         table,
         results,
         status=_claims_status(claims85, scaled_down),
-        verdict=_prefix(scaled_down) + describe_beside(claims85, table_8_5_claims(thesis)) + ending,
+        verdict=_prefix(scaled_down)
+        + describe_beside(claims85, table_8_5_claims(thesis))
+        + ending
+        + inferred,
         values={
             **claim_values(claims85),
             "last_episode_greedy_favourite": str(shares.idxmax()) if shares.notna().any() else "",
