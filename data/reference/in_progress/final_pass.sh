@@ -37,7 +37,9 @@ END
 echo "--- what changed in thesis_lib/ and environment/ since ${RUN_COMMIT:0:7} (review it):"
 git -C "$MAIN" diff --stat "$RUN_COMMIT" "$COMMIT" -- thesis_lib environment pyproject.toml
 
-git -C "$RUN/kit" fetch -q "$MAIN" main  # COMMIT must be on main
+# every branch of the main checkout: COMMIT may be on a branch (texts-draft) until the
+# reference it describes lands, so that main never names a reference it does not hold
+git -C "$RUN/kit" fetch -q "$MAIN" '+refs/heads/*:refs/remotes/kit_main/*'
 git -C "$RUN/kit" checkout -q "$COMMIT"
 test -x "$RUN/kit/.venv/bin/python" || make -C "$RUN/kit" venv
 if [ ! -d "$ASIDE" ]; then
