@@ -53,6 +53,19 @@ def _mark_best(ax: Axes, val: np.ndarray, best: int) -> None:
         )
 
 
+def _legend_below(ax: Axes) -> None:
+    """The legend under the axes, not over the curves' last iterations (where an
+    'upper right' box hid the curves after a fit's last target update)."""
+    entries = len(ax.get_legend_handles_labels()[0])
+    ax.legend(
+        fontsize=7,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.17),
+        ncol=4 if entries <= 4 else 3,
+        frameon=False,
+    )
+
+
 def _focus(ax: Axes, *curves: np.ndarray, skip_fraction: float = 0.02) -> None:
     """Fit the y-axis to the curves after their first ``skip_fraction`` of iterations.
 
@@ -108,7 +121,7 @@ def plot_learning_curves(
     if title:
         ax.set_title(title)
     if legend:
-        ax.legend(fontsize=7, loc="upper right")
+        _legend_below(ax)
     return ax
 
 
@@ -134,13 +147,13 @@ def plot_validation_detail(history: Any, ax: Axes | None = None, title: str | No
     ax.set_ylabel("validation MSE")
     if title:
         ax.set_title(title)
-    ax.legend(fontsize=7, loc="upper right")
+    _legend_below(ax)
     return ax
 
 
 def figure_8_1(history: Any) -> Figure:
     """Figure 8.1: (a) training and validation loss of batch 1, (b) validation enlarged."""
-    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.2))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.5))
     plot_learning_curves(history, a, title="(a) training and validation loss")
     plot_validation_detail(history, b, title="(b) validation loss around target updates")
     fig.suptitle("Figure 8.1: NFQ losses between target-network updates, batch 1")
@@ -158,20 +171,18 @@ def figure_8_2(histories: Mapping[tuple[float, bool], Any]) -> Figure:
     if not histories:
         raise ValueError("no histories to plot")
     rates = sorted({lr for lr, _ in histories}, reverse=True)
-    fig, axes = plt.subplots(len(rates), 2, figsize=(12, 2.8 * len(rates)), squeeze=False)
+    fig, axes = plt.subplots(len(rates), 2, figsize=(12, 3.4 * len(rates)), squeeze=False)
     for row, lr in enumerate(rates):
         for col, full in enumerate((True, False)):
             ax = axes[row, col]
             kind = "full batch" if full else "mini batch"
             if (lr, full) in histories:
-                plot_learning_curves(
-                    histories[(lr, full)], ax, title=f"{_lr_label(lr)}, {kind}", legend=row == 0
-                )
+                plot_learning_curves(histories[(lr, full)], ax, title=f"{_lr_label(lr)}, {kind}")
             else:
                 ax.set_axis_off()
                 ax.set_title(f"{_lr_label(lr)}, {kind}: not run")
     fig.suptitle("Figure 8.2: RMSprop learning rate and full vs mini batch (target every 200)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.99))
     return fig
 
 
@@ -180,7 +191,7 @@ def figure_full_vs_mini(
 ) -> Figure:
     """Figures 8.3 and 8.4: the same fit with full-batch (left) and mini-batch (right) RMSprop;
     the validation curves of further fit seeds (``*_seeds``) in grey beside seed 0's."""
-    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.2), sharey=True)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.5), sharey=True)
     for ax, first, others, kind in ((a, full, full_seeds, "full"), (b, mini, mini_seeds, "mini")):
         for n, other in enumerate(others):
             label = f"validation loss, {len(others)} other seed(s)" if n == 0 else None
@@ -273,7 +284,7 @@ def figure_8_7(history: Any, with_dropout: Any | None = None) -> Figure:
     beside it on the same axes scale, so the difference dropout makes is visible.
     """
     panels = 1 if with_dropout is None else 2
-    fig, axes = plt.subplots(1, panels, figsize=(7 * panels, 4.2), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(1, panels, figsize=(7 * panels, 4.5), squeeze=False, sharey=True)
     plot_learning_curves(history, axes[0, 0], log_scale=True)
     axes[0, 0].set_title("Figure 8.7: no dropout, mini batch, η = 2.5e-4")
     if with_dropout is not None:
