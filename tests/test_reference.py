@@ -17,30 +17,14 @@ from thesis_lib.kit.compare import read_tolerances
 from thesis_lib.kit.reference import make_reference
 from thesis_lib.paths import KIT_ROOT, REFERENCE_DIR
 from thesis_lib.results.artefacts import save_figure, save_table
-from thesis_lib.results.registry import REGISTRY, WIRING_ITEMS, wiring_key
-
-NEWER_THAN_THE_REFERENCE = {wiring_key(key, "published") for key in WIRING_ITEMS}
-"""Items of notebooks the reference ran that were added after it was made: the 2016
-wiring's Chapter 8 items (issue 27). They join the checks below when data/reference/thesis
-is made again; :func:`test_items_newer_than_the_reference_are_really_not_in_it` then fails
-until this set is emptied, so it cannot hide an item the reference has."""
+from thesis_lib.results.registry import REGISTRY
 
 
 def _reference_items():
-    """The registry items of the notebooks the reference ran (it was made before notebook 04,
-    Chapter 7 on TORCS, existed; data/README.md), less :data:`NEWER_THAN_THE_REFERENCE`."""
+    """The registry items of the notebooks the reference ran: every item of notebooks 00-04,
+    both Q-network wirings' among them."""
     ran = json.loads((REFERENCE_DIR / "run_metadata.json").read_text())["notebooks"]
-    return [
-        e for e in REGISTRY.values() if e.notebook in ran and e.key not in NEWER_THAN_THE_REFERENCE
-    ]
-
-
-def test_items_newer_than_the_reference_are_really_not_in_it():
-    for key in NEWER_THAN_THE_REFERENCE:
-        sidecar = REFERENCE_DIR / f"{REGISTRY[key].artefact}.json"
-        assert not sidecar.exists(), (
-            f"the reference now has {key!r}: remove it from NEWER_THAN_THE_REFERENCE"
-        )
+    return [e for e in REGISTRY.values() if e.notebook in ran]
 
 
 def test_the_reference_lists_all_items_and_every_file_it_names_exists():
@@ -120,17 +104,6 @@ def test_the_readmes_name_the_commit_the_reference_was_made_from():
 ABSOLUTE_PATH = re.compile(r"(?<![\w.~-])/(?:work|tmp|root|home|Users|var|mnt)/[\w.-]+")
 """A path of the machine that made a run (its run folder, its clone of the kit)."""
 
-PATHS_IN_THE_REFERENCE = {
-    "00_environments.html",
-    "01_cnn_compressor_evolution.html",
-    "02_rnn_controller_evolution.html",
-    "03_rcnfq.html",
-    "rnn_best_controller.json",
-}
-"""Files of today's reference (commit 509b4eb, made before make_reference rewrote paths) that
-still name the making machine's folders; the regenerated reference (issue 29) has none, and
-this set must then be emptied."""
-
 
 def _absolute_paths(folder):
     found = {}
@@ -144,10 +117,7 @@ def _absolute_paths(folder):
 
 def test_the_reference_names_no_folder_of_the_machine_that_made_it():
     leaks = _absolute_paths(REFERENCE_DIR)
-    assert set(leaks) == PATHS_IN_THE_REFERENCE, (
-        f"absolute paths in the reference: {leaks}; files known to have them: "
-        f"{sorted(PATHS_IN_THE_REFERENCE)} (empty the set when the reference is regenerated)"
-    )
+    assert not leaks, f"absolute paths in the reference: {leaks}"
 
 
 def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(tmp_path):
@@ -195,16 +165,16 @@ def test_make_reference_keeps_results_leaves_out_checkpoints_and_reports_itself(
     }
     assert not _absolute_paths(out), "the machine's paths are named relative to the kit"
     assert {"figure_7_2.png", "figure_7_2.json", "table_7_1.csv", "best_cnn.npy"} <= files
-    assert {"REPORT.md", "REPORT.html", "rcnfq_fit_histories.csv", "run_metadata.json"} <= files
+    assert {"REPORT.md", "REPORT.html", "rcnfq_fit_histories.csv.gz", "run_metadata.json"} <= files
     assert "best_cnn.pt" not in files and not (out / "checkpoints").exists()
     assert "01_x.ipynb" not in files
     page = (out / "01_x.html").read_text()
     assert "Title" in page and "gen 9" in page and "gen 1" not in page
     assert "data:image/gif;base64,R0lGODlh" in page  # the animation survives
-    histories = pd.read_csv(out / "rcnfq_fit_histories.csv")
+    histories = pd.read_csv(out / "rcnfq_fit_histories.csv.gz")
     assert list(histories["target_update"]) == [False, True]
     assert pd.read_csv(out / "rcnfq_2016_wiring_episodes.csv")["steps"].tolist() == [5]
-    assert not (out / "rcnfq_2016_wiring_fit_histories.csv").exists()  # that run had no fits
+    assert not (out / "rcnfq_2016_wiring_fit_histories.csv.gz").exists()  # that run had no fits
     assert "This is the kit's thesis-scale reference run" in (out / "REPORT.md").read_text()
     meta = json.loads((out / "run_metadata.json").read_text())
     assert meta["reference"]["note"] == "made in a test"

@@ -72,6 +72,12 @@ def _episode_summaries(folder: Path) -> list[dict[str, Any]]:
     return rows
 
 
+FIT_HISTORIES = "_fit_histories.csv.gz"
+"""The name ending of the fits' loss histories, one row per fit and iteration: 29,800 rows, 2 MB
+per wiring as plain CSV, 0.55 MB gzipped (``pandas.read_csv`` reads it as it is). Gzipped so that
+the reference with both wirings and notebook 04 stays within issue 29's 20 MB."""
+
+
 TEXT_SUFFIXES = (".html", ".json", ".md", ".csv")
 """The reference's text files, in which :func:`_paths_relative_to_the_kit` rewrites paths."""
 
@@ -101,7 +107,8 @@ def make_reference(
 
     Keeps the files of :data:`KEPT_SUFFIXES` (PNGs re-saved losslessly with the
     smallest encoding, executed notebooks as pages, :func:`notebook_page`), exports the RC-NFQ fits' histories and the episodes'
-    summaries as ``rcnfq_fit_histories.csv`` and ``rcnfq_episodes.csv`` (and
+    summaries as ``rcnfq_fit_histories.csv.gz`` (gzipped: :data:`FIT_HISTORIES`) and
+    ``rcnfq_episodes.csv`` (and
     ``rcnfq_2016_wiring_*.csv`` for the 2016 wiring's run, :data:`RCNFQ_RUN_FOLDERS`), leaves
     out :data:`LEFT_OUT`, adds ``note`` and the list of what was left out to
     ``run_metadata.json`` and writes the reference's own REPORT. ``out_dir`` is
@@ -135,11 +142,12 @@ def make_reference(
             shutil.copy2(path, out / path.name)
     for prefix, folder in RCNFQ_RUN_FOLDERS.items():
         for name, rows in (
-            (f"{prefix}_fit_histories.csv", _fit_histories(run_dir / folder)),
+            (f"{prefix}{FIT_HISTORIES}", _fit_histories(run_dir / folder)),
             (f"{prefix}_episodes.csv", _episode_summaries(run_dir / folder)),
         ):
             if rows:
-                pd.DataFrame(rows).to_csv(out / name, index=False)
+                gzipped = {"method": "gzip", "mtime": 0} if name.endswith(".gz") else None
+                pd.DataFrame(rows).to_csv(out / name, index=False, compression=gzipped)
     _paths_relative_to_the_kit(out, run_dir)
     for run in meta.get("notebooks", {}).values():
         run["output"] = f"{Path(run['output']).stem}.html"
