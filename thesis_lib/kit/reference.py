@@ -78,6 +78,11 @@ per wiring as plain CSV, 0.55 MB gzipped (``pandas.read_csv`` reads it as it is)
 the reference with both wirings and notebook 04 stays within issue 29's 20 MB."""
 
 
+BY_SUFFIX = {"method": "infer", "mtime": 0}
+"""``to_csv``'s compression: from the name's suffix (gzip for :data:`FIT_HISTORIES`), with no
+timestamp in the gzip header, so the same run gives the same bytes."""
+
+
 TEXT_SUFFIXES = (".html", ".json", ".md", ".csv")
 """The reference's text files, in which :func:`_paths_relative_to_the_kit` rewrites paths."""
 
@@ -107,8 +112,8 @@ def make_reference(
 
     Keeps the files of :data:`KEPT_SUFFIXES` (PNGs re-saved losslessly with the
     smallest encoding, executed notebooks as pages, :func:`notebook_page`), exports the RC-NFQ fits' histories and the episodes'
-    summaries as ``rcnfq_fit_histories.csv.gz`` (gzipped: :data:`FIT_HISTORIES`) and
-    ``rcnfq_episodes.csv`` (and
+    summaries as ``rcnfq_fit_histories.csv.gz`` (:data:`FIT_HISTORIES`) and ``rcnfq_episodes.csv``
+    (and
     ``rcnfq_2016_wiring_*.csv`` for the 2016 wiring's run, :data:`RCNFQ_RUN_FOLDERS`), leaves
     out :data:`LEFT_OUT`, adds ``note`` and the list of what was left out to
     ``run_metadata.json`` and writes the reference's own REPORT. ``out_dir`` is
@@ -146,8 +151,7 @@ def make_reference(
             (f"{prefix}_episodes.csv", _episode_summaries(run_dir / folder)),
         ):
             if rows:
-                gzipped = {"method": "gzip", "mtime": 0} if name.endswith(".gz") else None
-                pd.DataFrame(rows).to_csv(out / name, index=False, compression=gzipped)
+                pd.DataFrame(rows).to_csv(out / name, index=False, compression=BY_SUFFIX)
     _paths_relative_to_the_kit(out, run_dir)
     for run in meta.get("notebooks", {}).values():
         run["output"] = f"{Path(run['output']).stem}.html"
