@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from thesis_lib import conv_gemm
 from thesis_lib.data.episodes import Episode, ExperienceSet
 from thesis_lib.experiments.budgets import rcnfq_settings
 from thesis_lib.experiments.chapter8 import experiment_config, side_fits
@@ -90,12 +91,18 @@ def random_batch(n: int, seed: int = 0) -> ExperienceSet:
 
 
 def one_iteration(
-    hp: RCNFQHyperparameters, data: ExperienceSet, dropout_class=None, gemm_trunk: bool = True
+    hp: RCNFQHyperparameters,
+    data: ExperienceSet,
+    dropout_class=None,
+    gemm_trunk: bool = True,
+    compiled: bool = True,
 ):
     """A closure running one training + validation iteration of ``FittedQ`` on ``data``.
 
     ``gemm_trunk=False`` runs the conv trunk layer by layer (``nn.Conv2d``, the code
-    before :mod:`thesis_lib.conv_gemm`)."""
+    before :mod:`thesis_lib.conv_gemm`); ``compiled=False`` runs the GEMM trunk's
+    elementwise steps as torch operations (the code before its compiled loops, the
+    same bits)."""
     agent = FittedQ(hp)
     if not gemm_trunk:
         agent.q.uses_gemm_trunk = lambda: False
@@ -112,8 +119,12 @@ def one_iteration(
     fit = FitState(make_optimizer(agent.q, hp), torch.Generator().manual_seed(0), FitHistory(), {})
 
     def run() -> None:
-        agent._train_iteration(batch, targets, fit)
-        agent._validation_loss(batch, targets)
+        conv_gemm.COMPILED = compiled
+        try:
+            agent._train_iteration(batch, targets, fit)
+            agent._validation_loss(batch, targets)
+        finally:
+            conv_gemm.COMPILED = True
 
     return run
 
@@ -204,6 +215,7 @@ def main() -> None:
     fp32, bf16 = gemm_rate(torch.float32), gemm_rate(torch.bfloat16)
     floor = flop / fp32
     t_fast = timed(one_iteration(hp, data), args.repeats)
+    t_ops = timed(one_iteration(hp, data, compiled=False), args.repeats)
     t_layers = timed(one_iteration(hp, data, gemm_trunk=False), args.repeats)
     # nn.Dropout's masks replace FastDropout's only in the layer-by-layer trunk (the GEMM
     # trunk draws FastDropout's masks itself), so its baseline is that trunk
@@ -236,6 +248,7 @@ def main() -> None:
     print(f"one full-batch iteration: {flop / 1e9:.1f} GFLOP -> fp32 floor {floor * 1e3:.0f} ms")
     rows = [
         ("full batch, GEMM trunk (the kit)", t_fast),
+        ("full batch, GEMM trunk, torch elementwise", t_ops),
         ("full batch, nn.Conv2d trunk (before)", t_layers),
         ("full batch, nn.Conv2d trunk, torch.nn.Dropout", t_torch),
         ("full batch, dropout off", t_off),
@@ -246,6 +259,7 @@ def main() -> None:
         print(f"  {label:42s} {seconds * 1e3:7.0f} ms  {seconds / floor:5.2f} x the fp32 floor")
     print(
         f"speed-up of the GEMM trunk over nn.Conv2d: {t_layers / t_fast:.2f} x; "
+        f"of its compiled loops over torch's elementwise operations: {t_ops / t_fast:.2f} x; "
         f"of FastDropout over nn.Dropout (nn.Conv2d trunk): {t_torch / t_layers:.2f} x; "
         f"bf16 over fp32: {t_fast / t_bf16:.2f} x"
     )
@@ -272,23 +286,38 @@ def main() -> None:
         f"bf16 {best['bf16']:.4f} ({best['bf16'] / best['fp32'] - 1:+.1%})"
     )
 
-    # notebook 03 at budget='thesis': fits on 1 thread each, 1 or 2 workers
+    one_thread_report(hp, data, flop, args)
+
+
+def one_thread_report(hp: RCNFQHyperparameters, data: ExperienceSet, flop: float, args) -> None:
+    """The fits' setting (1 thread each, 1 or 2 workers): iteration times against the floor
+    measured now, each product of a chunk, and notebook 03's estimate at budget='thesis'."""
     torch.set_num_threads(1)
+    floor_1 = flop / gemm_rate(torch.float32)
     full_1 = timed(one_iteration(hp, data), args.repeats)
+    ops_1 = timed(one_iteration(hp, data, compiled=False), args.repeats)
     layers_1 = timed(one_iteration(hp, data, gemm_trunk=False), args.repeats)
     mini_1 = timed(one_iteration(replace(hp, full_batch=False), data), args.repeats)
+    mini_ops_1 = timed(
+        one_iteration(replace(hp, full_batch=False), data, compiled=False), args.repeats
+    )
     episodes = 4 * args.episode_seconds + rcnfq_settings("thesis")["random_episodes"] * 15
-    floor_1 = flop / gemm_rate(torch.float32)
     print(
         f"1 thread: fp32 floor {floor_1 * 1e3:.0f} ms; full-batch iteration {full_1 * 1e3:.0f} ms "
-        f"({full_1 / floor_1:.2f} x the floor), with the nn.Conv2d trunk {layers_1 * 1e3:.0f} ms "
-        f"({layers_1 / floor_1:.2f} x); mini-batch {mini_1 * 1e3:.0f} ms"
+        f"({full_1 / floor_1:.2f} x the floor), with torch's elementwise operations "
+        f"{ops_1 * 1e3:.0f} ms ({ops_1 / floor_1:.2f} x), with the nn.Conv2d trunk "
+        f"{layers_1 * 1e3:.0f} ms ({layers_1 / floor_1:.2f} x); mini-batch {mini_1 * 1e3:.0f} ms "
+        f"({mini_ops_1 * 1e3:.0f} ms with torch's elementwise operations)"
     )
     # where an iteration's GEMM time goes: each product of a 512-tuple chunk against the
     # square GEMM's rate, on 1 thread (the fits' setting), measured in this run
     shapes = gemm_shapes(512, args.repeats)
     total = sum(seconds for _, seconds, _ in shapes)
-    print(f"the products of one 512-tuple chunk, 1 thread ({total * 1e3:.0f} ms in all):")
+    chunks = 4500 / 512 + 500 / 512 / 3  # the training chunks, and validation's forward
+    print(
+        f"the products of one 512-tuple chunk, 1 thread ({total * 1e3:.0f} ms in all; "
+        f"about {total * chunks / full_1:.0%} of the iteration):"
+    )
     for name, seconds, product_flop in shapes:
         rate = product_flop / seconds
         print(
@@ -298,11 +327,17 @@ def main() -> None:
     # The notebook runs the loop twice: Table 8.2's wiring, then the 2016 code's
     # (run_2016_wiring), each with the same plan of fits.
     for workers in (1, 2):
-        fitting = 2 * notebook_schedule(full_1, mini_1, workers)
-        print(
-            f"notebook 03 at budget='thesis' (both wirings), {workers} worker(s): about "
-            f"{(fitting + 2 * episodes) / 60:.0f} min ({fitting / 60:.0f} min of fitting)"
-        )
+        plans = {
+            "the kit": (full_1, mini_1),
+            "torch's elementwise operations": (ops_1, mini_ops_1),
+            "every iteration at the fp32 floor": (floor_1, floor_1),
+        }
+        for label, (full_s, mini_s) in plans.items():
+            fitting = 2 * notebook_schedule(full_s, mini_s, workers)
+            print(
+                f"notebook 03 at budget='thesis' (both wirings), {workers} worker(s), {label}: "
+                f"about {(fitting + 2 * episodes) / 60:.0f} min ({fitting / 60:.0f} min of fitting)"
+            )
 
 
 if __name__ == "__main__":

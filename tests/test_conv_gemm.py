@@ -87,3 +87,36 @@ def test_the_layer_trunk_serves_autocast_and_non_dyadic_dropout(net_and_batch):
         assert net.features(states).dtype == torch.bfloat16
     assert not QNetwork(dropout=0.3).uses_gemm_trunk()
     assert QNetwork(dropout=0.0).uses_gemm_trunk() and QNetwork(dropout=0.25).uses_gemm_trunk()
+
+
+def _trunk_outputs(net, patches, training, dropout):
+    """The trunk's features, its four parameter gradients and the generator's next draw."""
+    net.zero_grad()
+    torch.manual_seed(3)
+    features = conv_gemm.conv_trunk(patches, net.trunk[0], net.trunk[3], dropout, training)
+    upstream = torch.randn(features.shape, generator=torch.Generator().manual_seed(9))
+    upstream[:, ::7] = 0  # some features get no gradient
+    (features * upstream).sum().backward()
+    layers = (net.trunk[0].weight, net.trunk[0].bias, net.trunk[3].weight, net.trunk[3].bias)
+    return [features.detach()] + [p.grad.clone() for p in layers] + [torch.rand(())]
+
+
+@pytest.mark.parametrize("batch", [1, 7, 64, 513])
+@pytest.mark.parametrize(
+    ("training", "dropout"),
+    [(True, 0.25), (False, 0.25), (True, 0.0), (True, 0.5), (True, 3 / 256)],
+)
+def test_compiled_loops_give_the_torch_operations_bits(monkeypatch, batch, training, dropout):
+    """The compiled ReLU-dropout and gradient loops are the torch operations they replace,
+    bit for bit (signs of zero included): features, every gradient, the random draws."""
+    torch.manual_seed(0)
+    net = QNetwork()
+    states = torch.rand(batch, 1, 64, 64) * 2 - 1
+    states[0, 0, :8] = 0.0  # a patch row of zeros: conv 1 outputs its bias exactly
+    patches = conv_gemm.conv1_patches(states)
+    compiled = _trunk_outputs(net, patches, training, dropout)
+    monkeypatch.setattr(conv_gemm, "COMPILED", False)
+    reference = _trunk_outputs(net, patches, training, dropout)
+    for got, expected in zip(compiled, reference, strict=True):
+        assert got.shape == expected.shape and got.stride() == expected.stride()
+        assert torch.equal(got.view(-1).view(torch.int32), expected.view(-1).view(torch.int32))

@@ -24,6 +24,8 @@ generator), so a fit gives other, equally valid numbers than it would with
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -47,27 +49,46 @@ def random_bytes(n: int, device: torch.device | str = "cpu") -> torch.Tensor:
     return words.view(torch.uint8).view(-1, 8)[:, :_USABLE_BYTES_PER_WORD].reshape(-1)[:n]
 
 
-def keep_mask(shape: torch.Size | tuple[int, ...], p: float, device="cpu") -> torch.Tensor:
-    """A bool mask of ``shape``, each entry True with probability exactly 1 - ``p``.
+def keep_fields(n: int, p: float, device="cpu") -> tuple[torch.Tensor, int, int]:
+    """The random draws of a keep mask of ``n`` entries: ``(raw, bits, threshold)``.
 
-    ``p`` must be a multiple of 1/256 (see :func:`dyadic_bits`).
+    Entry ``i`` is the ``bits``-bit field ``i % (8 // bits)`` (counted from the low
+    bits) of byte ``raw[i // (8 // bits)]``, and it is kept when that field is at
+    least ``threshold``: probability exactly 1 - ``p``. :func:`keep_mask` decodes
+    the fields into a bool mask; :mod:`thesis_lib.conv_gemm`'s compiled loops read
+    them where they use them. ``p`` must be a multiple of 1/256 (:func:`dyadic_bits`).
     """
     bits = dyadic_bits(p)
     if bits is None:
         raise ValueError(f"keep_mask needs p = m / 2^k with k <= 8; got p = {p}")
-    n = 1
-    for size in shape:
-        n *= int(size)
+    raw = random_bytes(-(-n // (8 // bits)), device)
+    return raw, bits, round(p * (1 << bits))
+
+
+def decode_fields(
+    fields: tuple[torch.Tensor, int, int], shape: torch.Size | tuple[int, ...]
+) -> torch.Tensor:
+    """:func:`keep_fields`' draws as the bool keep mask of ``shape`` (True = kept)."""
+    raw, bits, threshold = fields
+    n = math.prod(int(size) for size in shape)
     fields_per_byte = 8 // bits
-    raw = random_bytes(-(-n // fields_per_byte), device)
     field_mask = (1 << bits) - 1
-    threshold = round(p * (1 << bits))  # drop the field values 0 .. threshold - 1
     keep = torch.empty(raw.numel(), fields_per_byte, dtype=torch.bool, device=raw.device)
     for j in range(fields_per_byte):
         # field j of each byte is >= threshold, compared in place (no shift: 3x faster)
         shift = bits * j
         torch.ge(raw & (field_mask << shift), threshold << shift, out=keep[:, j])
     return keep.view(-1)[:n].view(tuple(shape))
+
+
+def keep_mask(shape: torch.Size | tuple[int, ...], p: float, device="cpu") -> torch.Tensor:
+    """A bool mask of ``shape``, each entry True with probability exactly 1 - ``p``.
+
+    ``p`` must be a multiple of 1/256 (see :func:`dyadic_bits`); the draws are
+    :func:`keep_fields`'.
+    """
+    n = math.prod(int(size) for size in shape)
+    return decode_fields(keep_fields(n, p, device), shape)
 
 
 class _ScaledMask(torch.autograd.Function):
@@ -104,4 +125,11 @@ class FastDropout(nn.Dropout):
         return _ScaledMask.apply(x, keep_mask(x.shape, self.p, x.device), 1.0 / (1.0 - self.p))
 
 
-__all__ = ["FastDropout", "dyadic_bits", "keep_mask", "random_bytes"]
+__all__ = [
+    "FastDropout",
+    "decode_fields",
+    "dyadic_bits",
+    "keep_fields",
+    "keep_mask",
+    "random_bytes",
+]
