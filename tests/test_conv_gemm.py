@@ -109,6 +109,7 @@ def _trunk_outputs(net, patches, training, dropout):
 def test_compiled_loops_give_the_torch_operations_bits(monkeypatch, batch, training, dropout):
     """The compiled ReLU-dropout and gradient loops are the torch operations they replace,
     bit for bit (signs of zero included): features, every gradient, the random draws."""
+    assert conv_gemm.COMPILED  # CPU tensors take the compiled loops unless a test says not
     torch.manual_seed(0)
     net = QNetwork()
     states = torch.rand(batch, 1, 64, 64) * 2 - 1
