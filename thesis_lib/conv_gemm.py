@@ -38,7 +38,11 @@ speed:
   results are the same bits as before, signs of zero included
   (``tests/test_conv_gemm.py`` compares them with the torch path, which other
   devices and ``COMPILED = False`` still take). Compiled on first use and cached
-  next to this file (``__pycache__``), like the race's loops.
+  next to this file (``__pycache__``), like the race's loops. The loops are serial:
+  on one thread (the fits of notebook 03's workers) they make an iteration about
+  1.1x faster; on two they take as long as torch's two-threaded operations, and
+  running each loop's tuples in two halves on two threads right after a product
+  gained nothing (10.3 ms against 10.3 for a 512-tuple chunk's col2im).
 * The output is the trunk's 1152 features in ``nn.Flatten``'s channel-first order,
   so the head is unchanged.
 
