@@ -42,7 +42,7 @@ speed:
   on one thread (the fits of notebook 03's workers) they make an iteration about
   1.1x faster; on two they take as long as torch's two-threaded operations, and
   running each loop's tuples in two halves on two threads right after a product
-  gained nothing (10.3 ms against 10.3 for a 512-tuple chunk's col2im).
+  gained nothing (a 512-tuple chunk's conv 1 product and col2im: 10.3 ms either way).
 * The output is the trunk's 1152 features in ``nn.Flatten``'s channel-first order,
   so the head is unchanged.
 
