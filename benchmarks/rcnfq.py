@@ -43,6 +43,7 @@ from thesis_lib.data.episodes import Episode, ExperienceSet
 from thesis_lib.experiments.budgets import rcnfq_settings
 from thesis_lib.experiments.chapter8 import experiment_config, side_fits
 from thesis_lib.networks import QNetwork, preprocess_frames
+from thesis_lib.rcnfq import fit as fit_module
 from thesis_lib.rcnfq.checkpoint import FitState
 from thesis_lib.rcnfq.fit import FitBatch, FittedQ, pattern_set
 from thesis_lib.rcnfq.hyperparameters import RCNFQHyperparameters
@@ -96,13 +97,15 @@ def one_iteration(
     dropout_class=None,
     gemm_trunk: bool = True,
     compiled: bool = True,
+    indexing: bool = False,
 ):
     """A closure running one training + validation iteration of ``FittedQ`` on ``data``.
 
     ``gemm_trunk=False`` runs the conv trunk layer by layer (``nn.Conv2d``, the code
     before :mod:`thesis_lib.conv_gemm`); ``compiled=False`` runs the GEMM trunk's
     elementwise steps as torch operations (the code before its compiled loops, the
-    same bits)."""
+    same bits); ``indexing=True`` gathers a mini-batch's rows by ``tensor[rows]`` instead
+    of ``index_select`` (the code before, the same bytes)."""
     agent = FittedQ(hp)
     if not gemm_trunk:
         agent.q.uses_gemm_trunk = lambda: False
@@ -118,13 +121,17 @@ def one_iteration(
 
     fit = FitState(make_optimizer(agent.q, hp), torch.Generator().manual_seed(0), FitHistory(), {})
 
+    take = fit_module._take
+
     def run() -> None:
         conv_gemm.COMPILED = compiled
+        if indexing:
+            fit_module._take = lambda tensor, rows: tensor[rows]
         try:
             agent._train_iteration(batch, targets, fit)
             agent._validation_loss(batch, targets)
         finally:
-            conv_gemm.COMPILED = True
+            conv_gemm.COMPILED, fit_module._take = True, take
 
     return run
 
@@ -299,7 +306,8 @@ def one_thread_report(hp: RCNFQHyperparameters, data: ExperienceSet, flop: float
     layers_1 = timed(one_iteration(hp, data, gemm_trunk=False), args.repeats)
     mini_1 = timed(one_iteration(replace(hp, full_batch=False), data), args.repeats)
     mini_ops_1 = timed(
-        one_iteration(replace(hp, full_batch=False), data, compiled=False), args.repeats
+        one_iteration(replace(hp, full_batch=False), data, compiled=False, indexing=True),
+        args.repeats,
     )
     episodes = 4 * args.episode_seconds + rcnfq_settings("thesis")["random_episodes"] * 15
     print(
@@ -307,7 +315,7 @@ def one_thread_report(hp: RCNFQHyperparameters, data: ExperienceSet, flop: float
         f"({full_1 / floor_1:.2f} x the floor), with torch's elementwise operations "
         f"{ops_1 * 1e3:.0f} ms ({ops_1 / floor_1:.2f} x), with the nn.Conv2d trunk "
         f"{layers_1 * 1e3:.0f} ms ({layers_1 / floor_1:.2f} x); mini-batch {mini_1 * 1e3:.0f} ms "
-        f"({mini_ops_1 * 1e3:.0f} ms with torch's elementwise operations)"
+        f"({mini_ops_1 * 1e3:.0f} ms before: torch's elementwise operations, rows by indexing)"
     )
     # where an iteration's GEMM time goes: each product of a 512-tuple chunk against the
     # square GEMM's rate, on 1 thread (the fits' setting), measured in this run
@@ -329,7 +337,7 @@ def one_thread_report(hp: RCNFQHyperparameters, data: ExperienceSet, flop: float
     for workers in (1, 2):
         plans = {
             "the kit": (full_1, mini_1),
-            "torch's elementwise operations": (ops_1, mini_ops_1),
+            "the code before (torch's elementwise operations, indexing)": (ops_1, mini_ops_1),
             "every iteration at the fp32 floor": (floor_1, floor_1),
         }
         for label, (full_s, mini_s) in plans.items():

@@ -229,6 +229,12 @@ class FitBatch:
         return len(self.actions) - self.n_train
 
 
+def _take(tensor: torch.Tensor, rows: slice | torch.Tensor) -> torch.Tensor:
+    """``tensor[rows]``: a view for a slice; for an index tensor ``index_select``, the same
+    copy as ``tensor[rows]`` at about twice its speed on a mini-batch's patches."""
+    return tensor[rows] if isinstance(rows, slice) else tensor.index_select(0, rows)
+
+
 def _tensor(array: np.ndarray | torch.Tensor) -> torch.Tensor:
     """A tensor sharing memory with ``array`` where possible (copied only if read-only)."""
     if isinstance(array, torch.Tensor):
@@ -472,11 +478,12 @@ class FittedQ:
         with torch.autocast(
             self.device.type, dtype=torch.bfloat16, enabled=self.hyperparameters.precision == "bf16"
         ):
+            actions = _take(batch.actions, rows)
             if self.q.uses_gemm_trunk():
-                predicted = self.q.from_patches(batch.patches[rows], batch.actions[rows])
+                predicted = self.q.from_patches(_take(batch.patches, rows), actions)
             else:
-                predicted = self.q(batch.states[rows], batch.actions[rows])
-        return (predicted.float() - targets[rows]).pow(2)
+                predicted = self.q(_take(batch.states, rows), actions)
+        return (predicted.float() - _take(targets, rows)).pow(2)
 
     def _train_iteration(self, batch: FitBatch, targets: torch.Tensor, fit: FitState) -> float:
         """Lines 16 and 18: one RMSprop step on all tuples, or one epoch of mini-batch steps."""
