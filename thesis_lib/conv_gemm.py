@@ -73,6 +73,9 @@ H1 = (FRAME - K1) // S1 + 1  # 15
 H2 = (H1 - K2) // S2 + 1  # 6
 FEATURES = C2 * H2 * H2
 """1152 trunk outputs per frame."""
+if (C1 * H1 * H1) % 8 or FEATURES % 8:
+    # _activate decodes a tuple's mask from whole bytes: up to 8 entries a byte
+    raise ImportError("conv_gemm's loops need each layer's units per tuple to be a multiple of 8")
 
 
 def conv1_patches(states: torch.Tensor) -> torch.Tensor:

@@ -60,7 +60,7 @@ def keep_fields(n: int, p: float, device="cpu") -> tuple[torch.Tensor, int, int]
     """
     bits = dyadic_bits(p)
     if bits is None:
-        raise ValueError(f"keep_mask needs p = m / 2^k with k <= 8; got p = {p}")
+        raise ValueError(f"a keep mask needs p = m / 2^k with k <= 8; got p = {p}")
     raw = random_bytes(-(-n // (8 // bits)), device)
     return raw, bits, round(p * (1 << bits))
 
