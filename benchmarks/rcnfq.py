@@ -9,16 +9,20 @@ does not depend on the pixel values), with N = 4500 training tuples (90 % of one
    network's shapes, so ``floor = FLOP / fp32 GEMM rate``;
 2. one full-batch iteration of :meth:`thesis_lib.rcnfq.fit.FittedQ.fit` (forward and
    backward on all training tuples, one RMSprop step, the validation loss), with
-   the kit's GEMM trunk (:mod:`thesis_lib.conv_gemm`) and the same with the trunk
-   layer by layer (``nn.Conv2d``, the code before it), that trunk with
-   ``torch.nn.Dropout`` instead of :class:`~thesis_lib.dropout.FastDropout`, with
-   dropout off, and in bf16 autocast;
+   the kit's GEMM trunk (:mod:`thesis_lib.conv_gemm`; its compiled loops and torch's
+   elementwise operations each), the same with the trunk layer by layer
+   (``nn.Conv2d``, the code before it), that trunk with ``torch.nn.Dropout`` instead
+   of :class:`~thesis_lib.dropout.FastDropout`, with dropout off, and in bf16
+   autocast;
 3. a mini-batch iteration (one epoch of α_samples = 128);
 4. the pattern set, trunk once per state (the kit) and once per action (2016);
 5. bf16 against fp32 on the best validation losses of a short fit;
 6. each matrix product of one 512-tuple chunk, timed alone on 1 thread, against the
    square GEMM's rate (:func:`gemm_shapes`): where the GEMM time of an iteration goes;
-7. the estimated wall time of notebook 03 at ``budget="thesis"`` under the
+7. on 1 thread, the code before the compiled loops and ``index_select`` against the kit's, timed in
+   pairs (:func:`paired_ratio`): the GEMM trunk's elementwise steps as torch
+   operations (full batch), and also a mini-batch's rows gathered by indexing;
+8. the estimated wall time of notebook 03 at ``budget="thesis"`` under the
    Section 8.3.1 protocol, both Q-network wirings (the notebook runs the loop with Table
    8.2's and then with the 2016 code's), for 1 and 2 workers (fits on 1 thread each), from
    the measured 1-thread iteration times and the notebook's schedule of fits.
@@ -59,6 +63,21 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def paired_ratio(before, after, rounds: int = 8) -> tuple[float, float, float]:
+    """Median, min and max over ``rounds`` of time(before) / time(after), the two run one
+    right after the other in each round: a machine whose speed drifts (a shared host)
+    slows both of a pair alike, where medians timed one after the other would not."""
+    before(), after()
+    ratios = []
+    for _ in range(rounds):
+        start = time.perf_counter()
+        before()
+        middle = time.perf_counter()
+        after()
+        ratios.append((middle - start) / (time.perf_counter() - middle))
+    return statistics.median(ratios), min(ratios), max(ratios)
+
+
 def gemm_rate(dtype: torch.dtype, size: int = 2048, repeats: int = 5) -> float:
     a = torch.randn(size, size).to(dtype)
     b = torch.randn(size, size).to(dtype)
@@ -96,15 +115,16 @@ def one_iteration(
     data: ExperienceSet,
     dropout_class=None,
     gemm_trunk: bool = True,
-    compiled: bool = True,
+    compiled: bool | None = None,
     indexing: bool = False,
 ):
     """A closure running one training + validation iteration of ``FittedQ`` on ``data``.
 
     ``gemm_trunk=False`` runs the conv trunk layer by layer (``nn.Conv2d``, the code
-    before :mod:`thesis_lib.conv_gemm`); ``compiled=False`` runs the GEMM trunk's
-    elementwise steps as torch operations (the code before its compiled loops, the
-    same bits); ``indexing=True`` gathers a mini-batch's rows by ``tensor[rows]`` instead
+    before :mod:`thesis_lib.conv_gemm`); ``compiled`` sets ``conv_gemm.COMPILED``: True
+    runs the GEMM trunk's elementwise steps as its compiled loops, False as torch
+    operations (the code before the loops, the same bits), None as the kit chooses (the
+    loops on one thread); ``indexing=True`` gathers a mini-batch's rows by ``tensor[rows]`` instead
     of ``index_select`` (the code before, the same bytes)."""
     agent = FittedQ(hp)
     if not gemm_trunk:
@@ -131,7 +151,7 @@ def one_iteration(
             agent._train_iteration(batch, targets, fit)
             agent._validation_loss(batch, targets)
         finally:
-            conv_gemm.COMPILED, fit_module._take = True, take
+            conv_gemm.COMPILED, fit_module._take = None, take
 
     return run
 
@@ -222,6 +242,7 @@ def main() -> None:
     fp32, bf16 = gemm_rate(torch.float32), gemm_rate(torch.bfloat16)
     floor = flop / fp32
     t_fast = timed(one_iteration(hp, data), args.repeats)
+    t_loops = timed(one_iteration(hp, data, compiled=True), args.repeats)
     t_ops = timed(one_iteration(hp, data, compiled=False), args.repeats)
     t_layers = timed(one_iteration(hp, data, gemm_trunk=False), args.repeats)
     # nn.Dropout's masks replace FastDropout's only in the layer-by-layer trunk (the GEMM
@@ -255,6 +276,7 @@ def main() -> None:
     print(f"one full-batch iteration: {flop / 1e9:.1f} GFLOP -> fp32 floor {floor * 1e3:.0f} ms")
     rows = [
         ("full batch, GEMM trunk (the kit)", t_fast),
+        ("full batch, GEMM trunk, compiled loops", t_loops),
         ("full batch, GEMM trunk, torch elementwise", t_ops),
         ("full batch, nn.Conv2d trunk (before)", t_layers),
         ("full batch, nn.Conv2d trunk, torch.nn.Dropout", t_torch),
@@ -266,7 +288,7 @@ def main() -> None:
         print(f"  {label:42s} {seconds * 1e3:7.0f} ms  {seconds / floor:5.2f} x the fp32 floor")
     print(
         f"speed-up of the GEMM trunk over nn.Conv2d: {t_layers / t_fast:.2f} x; "
-        f"of its compiled loops over torch's elementwise operations: {t_ops / t_fast:.2f} x; "
+        f"of its compiled loops over torch's elementwise operations: {t_ops / t_loops:.2f} x; "
         f"of FastDropout over nn.Dropout (nn.Conv2d trunk): {t_torch / t_layers:.2f} x; "
         f"bf16 over fp32: {t_fast / t_bf16:.2f} x"
     )
@@ -310,6 +332,20 @@ def one_thread_report(hp: RCNFQHyperparameters, data: ExperienceSet, flop: float
         args.repeats,
     )
     episodes = 4 * args.episode_seconds + rcnfq_settings("thesis")["random_episodes"] * 15
+    for label, before, after in (
+        (
+            "full batch: torch's elementwise operations / the compiled loops",
+            one_iteration(hp, data, compiled=False),
+            one_iteration(hp, data),
+        ),
+        (
+            "mini batch: rows by indexing and torch's operations / the kit",
+            one_iteration(replace(hp, full_batch=False), data, compiled=False, indexing=True),
+            one_iteration(replace(hp, full_batch=False), data),
+        ),
+    ):
+        median, low, high = paired_ratio(before, after)
+        print(f"1 thread, {label}, in pairs: {median:.3f} x (min {low:.3f}, max {high:.3f})")
     print(
         f"1 thread: fp32 floor {floor_1 * 1e3:.0f} ms; full-batch iteration {full_1 * 1e3:.0f} ms "
         f"({full_1 / floor_1:.2f} x the floor), with torch's elementwise operations "

@@ -109,7 +109,7 @@ def _trunk_outputs(net, patches, training, dropout):
 def test_compiled_loops_give_the_torch_operations_bits(monkeypatch, batch, training, dropout):
     """The compiled ReLU-dropout and gradient loops are the torch operations they replace,
     bit for bit (signs of zero included): features, every gradient, the random draws."""
-    assert conv_gemm.COMPILED  # CPU tensors take the compiled loops unless a test says not
+    monkeypatch.setattr(conv_gemm, "COMPILED", True)  # whatever torch's thread count
     torch.manual_seed(0)
     net = QNetwork()
     states = torch.rand(batch, 1, 64, 64) * 2 - 1
@@ -121,3 +121,20 @@ def test_compiled_loops_give_the_torch_operations_bits(monkeypatch, batch, train
     for got, expected in zip(compiled, reference, strict=True):
         assert got.shape == expected.shape and got.stride() == expected.stride()
         assert torch.equal(got.view(-1).view(torch.int32), expected.view(-1).view(torch.int32))
+
+
+def test_the_compiled_loops_serve_one_thread_by_default(monkeypatch):
+    x = torch.zeros(3)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        assert conv_gemm.COMPILED is None and conv_gemm._compiled(x)
+        torch.set_num_threads(2)
+        assert not conv_gemm._compiled(x)
+        monkeypatch.setattr(conv_gemm, "COMPILED", True)
+        assert conv_gemm._compiled(x)
+        monkeypatch.setattr(conv_gemm, "COMPILED", False)
+        torch.set_num_threads(1)
+        assert not conv_gemm._compiled(x)
+    finally:
+        torch.set_num_threads(threads)

@@ -38,11 +38,13 @@ speed:
   results are the same bits as before, signs of zero included
   (``tests/test_conv_gemm.py`` compares them with the torch path, which other
   devices and ``COMPILED = False`` still take). Compiled on first use and cached
-  next to this file (``__pycache__``), like the race's loops. The loops are serial:
-  on one thread (the fits of notebook 03's workers) they make an iteration about
-  1.1x faster; on two they take as long as torch's two-threaded operations, and
-  running each loop's tuples in two halves on two threads right after a product
-  gained nothing (a 512-tuple chunk's conv 1 product and col2im: 10.3 ms either way).
+  next to this file (``__pycache__``), like the race's loops. The loops are serial,
+  so they are taken only when torch runs on one thread (:data:`COMPILED`), as the
+  fits of notebook 03's workers do: there they make an iteration about 1.1x faster.
+  On two threads torch's two-threaded operations were as fast or faster (0.99x and
+  0.87x in two runs), and running each loop's tuples in two halves on two threads
+  right after a product gained nothing (a 512-tuple chunk's conv 1 product and
+  col2im: 10.3 ms either way).
 * The output is the trunk's 1152 features in ``nn.Flatten``'s channel-first order,
   so the head is unchanged.
 
@@ -124,12 +126,17 @@ def _col2im_conv2(dp2: torch.Tensor, b: int) -> torch.Tensor:
 Fields = tuple[torch.Tensor, int, int]
 """A layer's dropout draws, :func:`thesis_lib.dropout.keep_fields`' ``(raw, bits, threshold)``."""
 
-COMPILED = True
-"""Whether CPU tensors take the compiled loops (the torch operations otherwise; tests compare)."""
+COMPILED: bool | None = None
+"""Whether CPU tensors take the compiled loops: None (the default) when torch runs on one
+thread, where they are faster; True always, False never (the torch operations). Either
+way the results are the same bits (tests and the benchmark set it)."""
 
 
 def _compiled(*tensors: torch.Tensor) -> bool:
-    return COMPILED and all(t.device.type == "cpu" for t in tensors)
+    on_cpu = all(t.device.type == "cpu" for t in tensors)
+    if COMPILED is None:
+        return on_cpu and torch.get_num_threads() == 1
+    return COMPILED and on_cpu
 
 
 def _numpy(t: torch.Tensor) -> np.ndarray:
