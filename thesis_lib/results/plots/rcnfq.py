@@ -165,6 +165,16 @@ def _lr_label(lr: float) -> str:
     return f"η = {lr:.2g}"
 
 
+def _fit_settings(history: Any) -> str:
+    """ "η = …, target every …, " of the fit behind ``history`` (its recorded
+    hyperparameters, so a quick-budget figure names its own, not the thesis's), or ""."""
+    hp = getattr(history, "hyperparameters", None) or {}
+    if "learning_rate" not in hp or "target_update_every" not in hp:
+        return ""
+    rate = f"{hp['learning_rate']:.2g}".replace("e-0", "e-")
+    return f"η = {rate}, target every {hp['target_update_every']}, "
+
+
 def figure_8_2(histories: Mapping[tuple[float, bool], Any]) -> Figure:
     """Figure 8.2: learning curves in a grid, one row per learning rate η, columns
     full batch and mini batch. ``histories[(lr, full_batch)]`` is a FitHistory."""
@@ -181,7 +191,13 @@ def figure_8_2(histories: Mapping[tuple[float, bool], Any]) -> Figure:
             else:
                 ax.set_axis_off()
                 ax.set_title(f"{_lr_label(lr)}, {kind}: not run")
-    fig.suptitle("Figure 8.2: RMSprop learning rate and full vs mini batch (target every 200)")
+    every = {
+        h.hyperparameters.get("target_update_every")
+        for h in histories.values()
+        if getattr(h, "hyperparameters", None)
+    }
+    period = f" (target every {every.pop()})" if len(every) == 1 else ""
+    fig.suptitle(f"Figure 8.2: RMSprop learning rate and full vs mini batch{period}")
     fig.tight_layout(rect=(0, 0, 1, 0.99))
     return fig
 
@@ -205,8 +221,9 @@ def figure_full_vs_mini(
 def figure_8_3(
     full: Any, mini: Any, full_seeds: Sequence[Any] = (), mini_seeds: Sequence[Any] = ()
 ) -> Figure:
-    """Figure 8.3: η = 2.5e-5, 400 iterations between target updates, after episode 2."""
-    title = "Figure 8.3: η = 2.5e-5, target every 400, episode 2"
+    """Figure 8.3: η = 2.5e-5, 400 iterations between target updates (the thesis's; the
+    title gives the fits' own), after episode 2."""
+    title = f"Figure 8.3: {_fit_settings(full)}episode 2"
     return figure_full_vs_mini(full, mini, title, full_seeds, mini_seeds)
 
 
@@ -214,7 +231,7 @@ def figure_8_4(
     full: Any, mini: Any, full_seeds: Sequence[Any] = (), mini_seeds: Sequence[Any] = ()
 ) -> Figure:
     """Figure 8.4: the same after episode 3."""
-    title = "Figure 8.4: η = 2.5e-5, target every 400, episode 3"
+    title = f"Figure 8.4: {_fit_settings(full)}episode 3"
     return figure_full_vs_mini(full, mini, title, full_seeds, mini_seeds)
 
 
