@@ -19,9 +19,10 @@ does not depend on the pixel values), with N = 4500 training tuples (90 % of one
 5. bf16 against fp32 on the best validation losses of a short fit;
 6. each matrix product of one 512-tuple chunk, timed alone on 1 thread, against the
    square GEMM's rate (:func:`gemm_shapes`): where the GEMM time of an iteration goes;
-7. on 1 thread, the code before the compiled loops and ``index_select`` against the kit's, timed in
-   pairs (:func:`paired_ratio`): the GEMM trunk's elementwise steps as torch
-   operations (full batch), and also a mini-batch's rows gathered by indexing;
+7. on 1 thread, the code before the compiled loops and ``index_select`` against the
+   kit's, timed in pairs (:func:`paired_ratio`): the GEMM trunk's elementwise steps
+   as torch operations (full batch), and also a mini-batch's rows gathered by
+   indexing;
 8. the estimated wall time of notebook 03 at ``budget="thesis"`` under the
    Section 8.3.1 protocol, both Q-network wirings (the notebook runs the loop with Table
    8.2's and then with the 2016 code's), for 1 and 2 workers (fits on 1 thread each), from
@@ -124,8 +125,8 @@ def one_iteration(
     before :mod:`thesis_lib.conv_gemm`); ``compiled`` sets ``conv_gemm.COMPILED``: True
     runs the GEMM trunk's elementwise steps as its compiled loops, False as torch
     operations (the code before the loops, the same bits), None as the kit chooses (the
-    loops on one thread); ``indexing=True`` gathers a mini-batch's rows by ``tensor[rows]`` instead
-    of ``index_select`` (the code before, the same bytes)."""
+    loops on one thread); ``indexing=True`` gathers a mini-batch's rows by
+    ``tensor[rows]`` instead of ``index_select`` (the code before, the same bytes)."""
     agent = FittedQ(hp)
     if not gemm_trunk:
         agent.q.uses_gemm_trunk = lambda: False
