@@ -143,8 +143,12 @@ def _numpy(t: torch.Tensor) -> np.ndarray:
     return t.detach().contiguous().numpy()
 
 
-def _no_fields() -> tuple[np.ndarray, int, int]:
-    return np.zeros(0, np.uint8), 0, 0
+def _numpy_fields(fields: Fields | None) -> tuple[np.ndarray, int, int]:
+    """A layer's draws for the compiled loops; no draws (``bits`` 0) without dropout."""
+    if fields is None:
+        return np.zeros(0, np.uint8), 0, 0
+    raw, bits, threshold = fields
+    return _numpy(raw), bits, threshold
 
 
 @numba.njit(cache=True)
@@ -187,13 +191,12 @@ def _activate(z, raw, bits, threshold, scale, hw, out, channels_first):  # pragm
 def _conv2_output_grad(grad, features, scale, dz):  # pragma: no cover - compiled
     """``dz (B·36, 32)`` = the features' gradient ``grad (B, 1152)``, channels last, where
     the feature is positive, times ``scale``."""
-    zero, one = np.float32(0.0), np.float32(1.0)
+    zero = np.float32(0.0)
     for b in range(grad.shape[0]):
         for p in range(H2 * H2):
             for c in range(C2):
                 i = c * H2 * H2 + p
-                k = one if features[b, i] > zero else zero
-                dz[b * H2 * H2 + p, c] = grad[b, i] * k * scale
+                dz[b * H2 * H2 + p, c] = grad[b, i] * np.float32(features[b, i] > zero) * scale
 
 
 @numba.njit(cache=True)
@@ -227,9 +230,8 @@ def _conv1_output_grad(dp2, a1, scale, dz):  # pragma: no cover - compiled
 def _activate_rows(z: torch.Tensor, fields: Fields | None, scale: float, b: int) -> torch.Tensor:
     """conv 1's output rows ``z (B·225, 16)``, activated in place (see :func:`_activate`)."""
     if _compiled(z):
-        raw, bits, threshold = _no_fields() if fields is None else (_numpy(fields[0]), *fields[1:])
         zn = z.numpy()
-        _activate(zn, raw, bits, threshold, np.float32(scale), H1 * H1, zn, False)
+        _activate(zn, *_numpy_fields(fields), np.float32(scale), H1 * H1, zn, False)
         return z
     return _activate_torch(z, fields, scale, (b, C1, H1, H1))
 
@@ -237,9 +239,8 @@ def _activate_rows(z: torch.Tensor, fields: Fields | None, scale: float, b: int)
 def _activate_features(z: torch.Tensor, fields: Fields | None, scale: float, b: int):
     """conv 2's output rows ``z (B·36, 32)`` activated, as the features ``(B, 1152)``."""
     if _compiled(z):
-        raw, bits, threshold = _no_fields() if fields is None else (_numpy(fields[0]), *fields[1:])
         out = torch.empty(b, FEATURES)
-        _activate(z.numpy(), raw, bits, threshold, np.float32(scale), H2 * H2, out.numpy(), True)
+        _activate(z.numpy(), *_numpy_fields(fields), np.float32(scale), H2 * H2, out.numpy(), True)
         return out
     a2 = _activate_torch(z, fields, scale, (b, C2, H2, H2))
     return a2.view(b, H2 * H2, C2).transpose(1, 2).reshape(b, FEATURES)

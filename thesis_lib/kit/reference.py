@@ -111,10 +111,10 @@ def make_reference(
     """Copy a finished ``budget="thesis"`` run folder into ``out_dir`` as the kit's reference.
 
     Keeps the files of :data:`KEPT_SUFFIXES` (PNGs re-saved losslessly with the
-    smallest encoding, executed notebooks as pages, :func:`notebook_page`), exports the RC-NFQ fits' histories and the episodes'
-    summaries as ``rcnfq_fit_histories.csv.gz`` (:data:`FIT_HISTORIES`) and ``rcnfq_episodes.csv``
-    (and
-    ``rcnfq_2016_wiring_*.csv`` for the 2016 wiring's run, :data:`RCNFQ_RUN_FOLDERS`), leaves
+    smallest encoding, executed notebooks as pages, :func:`notebook_page`), exports the
+    RC-NFQ fits' histories and the episodes' summaries as ``rcnfq_fit_histories.csv.gz``
+    (:data:`FIT_HISTORIES`) and ``rcnfq_episodes.csv`` (and ``rcnfq_2016_wiring_*`` for
+    the 2016 wiring's run, :data:`RCNFQ_RUN_FOLDERS`), leaves
     out :data:`LEFT_OUT`, adds ``note`` and the list of what was left out to
     ``run_metadata.json`` and writes the reference's own REPORT. ``out_dir`` is
     emptied first. Returns the files written.

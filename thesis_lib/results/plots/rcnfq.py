@@ -165,14 +165,19 @@ def _lr_label(lr: float) -> str:
     return f"η = {lr:.2g}"
 
 
+def _recorded(history: Any) -> dict[str, Any]:
+    """The hyperparameters a FitHistory recorded (none for a bare history)."""
+    return getattr(history, "hyperparameters", None) or {}
+
+
 def _fit_settings(history: Any) -> str:
     """ "η = …, target every …, " of the fit behind ``history`` (its recorded
     hyperparameters, so a quick-budget figure names its own, not the thesis's), or ""."""
-    hp = getattr(history, "hyperparameters", None) or {}
+    hp = _recorded(history)
     if "learning_rate" not in hp or "target_update_every" not in hp:
         return ""
-    rate = f"{hp['learning_rate']:.2g}".replace("e-0", "e-")
-    return f"η = {rate}, target every {hp['target_update_every']}, "
+    rate = _lr_label(hp["learning_rate"]).replace("e-0", "e-")  # "η = 2.5e-5", as the thesis
+    return f"{rate}, target every {hp['target_update_every']}, "
 
 
 def figure_8_2(histories: Mapping[tuple[float, bool], Any]) -> Figure:
@@ -191,11 +196,7 @@ def figure_8_2(histories: Mapping[tuple[float, bool], Any]) -> Figure:
             else:
                 ax.set_axis_off()
                 ax.set_title(f"{_lr_label(lr)}, {kind}: not run")
-    every = {
-        h.hyperparameters.get("target_update_every")
-        for h in histories.values()
-        if getattr(h, "hyperparameters", None)
-    }
+    every = {_recorded(h).get("target_update_every") for h in histories.values()} - {None}
     period = f" (target every {every.pop()})" if len(every) == 1 else ""
     fig.suptitle(f"Figure 8.2: RMSprop learning rate and full vs mini batch{period}")
     fig.tight_layout(rect=(0, 0, 1, 0.99))
